@@ -1,0 +1,1 @@
+"""Studies: the demo, paired gap reports, transfer studies and their reports."""
