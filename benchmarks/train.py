@@ -1,0 +1,296 @@
+"""Update-speed benchmark of the DayDreaming agent against the FLOP floor and a straightforward implementation.
+
+For each preset (smoke, cpu, paper) this times, on synthetic data of the
+preset's batch shape:
+
+* one world-model update (eq. (6): encoders, RSSM filtering, heads, InfoNCE, backward, Adam);
+* one imagination + actor-critic update (eqs. (7)-(10) over H steps from all B*T posterior states);
+
+and counts their FLOPs with ``torch.utils.flop_counter.FlopCounterMode``
+(matmuls and convolutions, forward and backward; elementwise ops are not
+counted, so the floor is a lower bound). The floor is FLOPs / the measured
+rate of 2048 x 2048 fp32 matmuls on this machine. The same updates are also
+run by a *straightforward* PyTorch version (below: a Python loop over time
+steps with the encoder called per step on B images, one op per layer,
+concatenations instead of split weights, the prior and the heads evaluated
+inside the loop, standard NCHW layout, gradients through the imagined
+dynamics) that uses the same parameters; its world-model loss is checked
+against the optimised one (same seed, same random draws).
+
+    python benchmarks/train.py                     # all presets, torch's default threads
+    python benchmarks/train.py --presets cpu paper --threads 2 --repeats 5
+
+This is a benchmark, not a test: it prints a table and asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import time
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+from torch.utils.flop_counter import FlopCounterMode
+
+from simreal.models import losses
+from simreal.models.agents import make_agent
+from simreal.models.config import get_preset
+from simreal.models.dreamer import DreamerAgent
+from simreal.models.nets import preprocess_images, random_crop
+from simreal.models.rssm import RSSMState, sample_straight_through
+
+
+def matmul_rate_flops(n: int = 2048, seconds: float = 2.0) -> float:
+    """Median FLOP/s of n x n fp32 matmuls over about ``seconds``."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    rates = []
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end or len(rates) < 5:
+        t = time.perf_counter()
+        a @ b
+        rates.append(2 * n**3 / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def synthetic_batch(B: int, T: int, action_dim: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    return {"image": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=g),
+            "action": torch.rand(B, T, action_dim, generator=g) * 2 - 1,
+            "reward": torch.rand(B, T, generator=g), "is_first": is_first,
+            "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+
+
+# ----- the straightforward version ----------------------------------------------------------------------------------
+
+class Straightforward:
+    """The same agent, computed the obvious way (see the module docstring); shares nothing with the fast path."""
+
+    def __init__(self, agent: DreamerAgent):
+        self.agent = agent
+        wm = agent.world_model
+        for module in (wm.encoder, wm.momentum_encoder):
+            module.to(memory_format=torch.contiguous_format)
+
+    def _weights(self) -> dict[str, torch.Tensor]:
+        rssm = self.agent.world_model.rssm
+        D = rssm.deter_dim
+        return {
+            "in_w": torch.cat([rssm.in_stoch.weight, rssm.in_action.weight], 1), "in_b": rssm.in_action.bias,
+            "gru_w": torch.cat([rssm.gru_x.weight, rssm.h_proj.weight[:3 * D]], 1), "gru_b": rssm.gru_x.bias,
+            "post_w": torch.cat([rssm.h_proj.weight[3 * D:], rssm.post_embed.weight], 1), "post_b": rssm.post_embed.bias,
+        }
+
+    def _step(self, w: dict[str, torch.Tensor], deter: torch.Tensor, stoch: torch.Tensor, action: torch.Tensor):
+        rssm = self.agent.world_model.rssm
+        x = F.elu(F.linear(torch.cat([stoch, action], -1), w["in_w"], w["in_b"]))
+        reset, cand, update = F.linear(torch.cat([x, deter], -1), w["gru_w"], w["gru_b"]).chunk(3, -1)
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        deter = update * cand + (1 - update) * deter
+        prior = rssm.prior_out(F.elu(rssm.prior_hidden(deter))).unflatten(-1, (rssm.groups, rssm.classes))
+        return deter, prior
+
+    def world_model_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, RSSMState]:
+        agent, wm = self.agent, self.agent.world_model
+        rssm, cfg = wm.rssm, wm.cfg
+        images = batch["image"]
+        B, T = images.shape[:2]
+        flat = images.flatten(0, 1)
+        view1 = random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
+        view2 = random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
+        w = self._weights()
+        deter = torch.zeros(B, rssm.deter_dim)
+        stoch = torch.zeros(B, rssm.stoch_dim)
+        deters, stochs, kls, rewards, conts, embeds, keys, feats = [], [], [], [], [], [], [], []
+        post_l, prior_l = [], []
+        for t in range(T):
+            keep = (~batch["is_first"][:, t]).float()[:, None]
+            embed = wm.encoder(preprocess_images(view1[:, t]).contiguous())
+            with torch.no_grad():
+                keys.append(wm.momentum_proj(wm.momentum_encoder(preprocess_images(view2[:, t]).contiguous())))
+            deter, prior = self._step(w, deter * keep, stoch * keep, batch["action"][:, t] * keep)
+            logits = rssm.post_out(F.elu(F.linear(torch.cat([deter, embed], -1), w["post_w"], w["post_b"])))
+            sample, logits = sample_straight_through(logits.unflatten(-1, (rssm.groups, rssm.classes)), rssm.unimix)
+            stoch = sample.flatten(-2)
+            feat = torch.cat([deter, stoch], -1)
+            rewards.append(wm.reward_head(feat).squeeze(-1))
+            if wm.continue_head is not None:
+                conts.append(wm.continue_head(feat).squeeze(-1))
+            post_l.append(logits)
+            prior_l.append(prior)
+            deters.append(deter)
+            stochs.append(stoch)
+            embeds.append(embed)
+            feats.append(feat)
+        post_logits, prior_logits = torch.stack(post_l, 1), torch.stack(prior_l, 1)
+        kl_term, _ = losses.kl_loss(post_logits, prior_logits, cfg.kl_balance, cfg.kl_free_nats)
+        reward_logp = losses.reward_log_prob(torch.stack(rewards, 1), batch["reward"])
+        cont_logp = None
+        if conts:
+            cont_logp = -F.binary_cross_entropy_with_logits(torch.stack(conts, 1), (~batch["is_terminal"]).float(),
+                                                            reduction="none")
+        # same sample order as the fast path: (b, t) -> b*T + t
+        embed_all = torch.stack(embeds, 1).flatten(0, 1)
+        feat_all = torch.stack(feats, 1).flatten(0, 1)
+        key_all = torch.stack(keys, 1).flatten(0, 1)
+        rep, _ = losses.contrastive_loss(wm.embed_proj(embed_all), wm.latent_proj(feat_all), key_all,
+                                         wm.w_embed, wm.w_latent)
+        loss = losses.elbo_loss(kl_term, rep, reward_logp, cfg.kl_scale, cont_logp)
+        return loss, RSSMState(torch.stack(deters, 1), torch.stack(stochs, 1))
+
+    def update_world_model(self, batch: dict[str, torch.Tensor]) -> RSSMState:
+        agent = self.agent
+        loss, post = self.world_model_loss(batch)
+        opt = agent.optimizers["world_model"]
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(agent._wm_params, agent.wm_cfg.grad_clip_norm)
+        opt.step()
+        agent.world_model.update_momentum()
+        return post.detach()
+
+    def update_behavior(self, post: RSSMState) -> None:
+        agent, cfg = self.agent, self.agent.ac_cfg
+        wm, rssm = agent.world_model, agent.world_model.rssm
+        w = self._weights()
+        deter, stoch = post.deter.flatten(0, 1), post.stoch.flatten(0, 1)
+        rewards, conts, values, slow_values, log_probs, entropies = [], [], [], [], [], []
+        feat = torch.cat([deter, stoch], -1)
+        for _ in range(cfg.imag_horizon):
+            values.append(agent.critic(feat.detach()))
+            slow_values.append(agent.slow_critic(feat).detach())
+            dynamics = cfg.actor_grad == "dynamics"
+            dist = agent.actor(feat if dynamics else feat.detach())
+            action = dist.rsample() if dynamics else dist.sample()
+            log_probs.append(dist.log_prob(action.detach()).sum(-1))
+            entropies.append(dist.entropy().sum(-1))
+            deter, prior = self._step(w, deter, stoch, action.clamp(-1, 1))
+            sample, _ = sample_straight_through(prior, rssm.unimix)
+            stoch = sample.flatten(-2)
+            feat = torch.cat([deter, stoch], -1)
+            rewards.append(wm.reward_head(feat).squeeze(-1))
+            conts.append(torch.sigmoid(wm.continue_head(feat).squeeze(-1)) if wm.continue_head is not None
+                         else torch.ones_like(rewards[-1]))
+        slow_values.append(agent.slow_critic(feat).detach())
+        reward, discount = torch.stack(rewards), cfg.discount * torch.stack(conts)
+        slow = torch.stack(slow_values)
+        target = losses.lambda_return(reward, slow, discount, cfg.lambda_)
+        weight = torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0).cumprod(0).detach()
+        a_loss = losses.actor_loss(torch.stack(log_probs), torch.stack(entropies), target, slow[:-1], weight,
+                                   cfg.actor_entropy, cfg.actor_grad)
+        c_loss = losses.critic_loss(torch.stack(values), target.detach(), weight)
+        for key in ("actor", "critic"):
+            agent.optimizers[key].zero_grad()
+        (a_loss + c_loss).backward()
+        for key, params in (("actor", agent._actor_params), ("critic", agent._critic_params)):
+            torch.nn.utils.clip_grad_norm_(params, agent.wm_cfg.grad_clip_norm)
+            agent.optimizers[key].step()
+
+
+# ----- measurement ----------------------------------------------------------------------------------------------------
+
+def timed_pair(fast_fn: Callable[[], object], naive_fn: Callable[[], object], repeats: int,
+               warmup: int = 2) -> tuple[float, float]:
+    """Median seconds of each function; repetitions alternate fast / naive so both see the same machine load,
+    after ``warmup`` untimed calls of each (the first calls pay for oneDNN primitive creation and allocation)."""
+    for _ in range(warmup):
+        fast_fn()
+        naive_fn()
+    fast_times, naive_times = [], []
+    for _ in range(repeats):
+        for fn, times in ((fast_fn, fast_times), (naive_fn, naive_times)):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+    return statistics.median(fast_times), statistics.median(naive_times)
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+HEADER = (f"{'preset':<6} {'part':<15} {'B x T':>7} {'GFLOP':>8} {'GF/s mm':>8} {'floor s':>8} {'ours s':>8} "
+          f"{'ours/floor':>10} {'naive s':>8} {'speedup':>8}")
+
+
+def print_row(r: dict) -> None:
+    print(f"{r['preset']:<6} {r['part']:<15} {r['B']:>3}x{r['T']:<3} {r['flops'] / 1e9:>8.2f} {r['rate'] / 1e9:>8.1f} "
+          f"{r['floor_s']:>8.3f} {r['fast_s']:>8.3f} {r['fast_s'] / r['floor_s']:>10.2f} {r['naive_s']:>8.3f} "
+          f"{r['naive_s'] / r['fast_s']:>8.2f}", flush=True)
+
+
+def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3) -> list[dict]:
+    cfg = get_preset(preset)
+    B, T = cfg.loop.batch_size, cfg.loop.seq_len
+    torch.manual_seed(0)
+    fast = make_agent("daydreaming", cfg, action_dim)
+    slow_agent = copy.deepcopy(fast)
+    naive = Straightforward(slow_agent)
+    batch = synthetic_batch(B, T, action_dim)
+    # correctness: same parameters, same random draws -> same loss
+    torch.manual_seed(1)
+    with torch.no_grad():
+        loss_fast = float(fast.world_model.loss(batch)[0])
+        torch.manual_seed(1)
+        loss_naive = float(naive.world_model_loss(batch)[0])
+    post = fast.update_world_model(batch)[0]
+    rows = []
+    parts = {
+        "world model": (lambda: fast.update_world_model(batch), lambda: naive.update_world_model(batch)),
+        "imagination+AC": (lambda: fast.update_behavior(post), lambda: naive.update_behavior(post)),
+    }
+    for part, (fast_fn, naive_fn) in parts.items():
+        flops = count_flops(fast_fn)
+        naive_flops = count_flops(naive_fn)
+        # On a shared machine the rate drifts: measure it right before and after each timing, use the mean.
+        rate_before = matmul_rate_flops(seconds=0.5) if rate <= 0 else rate
+        t_fast, t_naive = timed_pair(fast_fn, naive_fn, repeats)
+        local_rate = 0.5 * (rate_before + (matmul_rate_flops(seconds=0.5) if rate <= 0 else rate))
+        rows.append({"preset": preset, "part": part, "B": B, "T": T, "flops": flops, "naive_flops": naive_flops,
+                     "floor_s": flops / local_rate, "fast_s": t_fast, "naive_s": t_naive, "rate": local_rate})
+        print_row(rows[-1])
+    total = {"preset": preset, "part": "total update", "B": B, "T": T,
+             **{k: sum(r[k] for r in rows) for k in ("flops", "naive_flops", "floor_s", "fast_s", "naive_s")},
+             "rate": sum(r["flops"] for r in rows) / sum(r["floor_s"] for r in rows)}
+    rows.append(total)
+    print_row(total)
+    print(f"  {preset}: loss check fast {loss_fast:.6f} vs straightforward {loss_naive:.6f} "
+          f"(|diff| {abs(loss_fast - loss_naive):.2e})")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", nargs="+", default=["smoke", "cpu", "paper"])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--fixed-rate", action="store_true",
+                        help="use one matmul rate measured at start (default: re-measure around every part)")
+    args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    rate = matmul_rate_flops()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s")
+    print(HEADER)
+    print("-" * len(HEADER))
+    rows = []
+    for preset in args.presets:
+        rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0)
+    print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
+          + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
+          + " of ours (it also differentiates through the imagined dynamics).")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""Atomic checkpoints: tmp file + fsync + os.replace, a ``latest.json`` pointer, replay episodes beside them.
+
+Layout of a run directory::
+
+    config.json                     resolved config and train args
+    checkpoints/ckpt_{step}.pt      state_dicts, optimizer states, counters, RNG states, replay manifest
+    checkpoints/latest.json         {"file": "ckpt_{step}.pt", "step": step}, replaced atomically
+    replay/ep_{id}.npz              one file per stored episode, written once
+
+A kill at any point leaves ``latest.json`` naming a complete checkpoint whose
+replay episodes all exist: new episode files and the checkpoint are written
+first, the pointer is replaced next, and only then are older checkpoints and
+evicted episode files deleted.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from simreal.fsio import atomic_write_bytes, atomic_write_text
+
+CHECKPOINT_DIR = "checkpoints"
+REPLAY_DIR = "replay"
+LATEST = "latest.json"
+
+
+def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` (torch-serialisable) as the checkpoint for ``step`` and point ``latest.json`` at it."""
+    ckpt_dir = Path(run_dir) / CHECKPOINT_DIR
+    name = f"ckpt_{step:010d}.pt"
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(ckpt_dir / name, buffer.getvalue())
+    atomic_write_text(ckpt_dir / LATEST, json.dumps({"file": name, "step": step}))
+    for old in ckpt_dir.glob("ckpt_*.pt"):
+        if old.name != name:
+            old.unlink(missing_ok=True)
+    return ckpt_dir / name
+
+
+def find_checkpoint(path: Path) -> Path | None:
+    """The checkpoint file for a run directory (via latest.json), a checkpoints/ directory, or a .pt file."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    for ckpt_dir in (path / CHECKPOINT_DIR, path):
+        pointer = ckpt_dir / LATEST
+        if pointer.exists():
+            name = json.loads(pointer.read_text())["file"]
+            target = ckpt_dir / name
+            if not target.exists():
+                raise FileNotFoundError(f"{pointer} names {name}, which does not exist")
+            return target
+    return None
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Load the checkpoint that ``path`` designates (see :func:`find_checkpoint`); raises if there is none."""
+    target = find_checkpoint(path)
+    if target is None:
+        raise FileNotFoundError(f"no checkpoint under {path} (expected {CHECKPOINT_DIR}/{LATEST} or a .pt file)")
+    return torch.load(target, map_location="cpu", weights_only=False)
+
+
+def run_dir_of(checkpoint_file: Path) -> Path:
+    """The run directory that holds ``checkpoints/ckpt_*.pt``."""
+    checkpoint_file = Path(checkpoint_file)
+    return checkpoint_file.parent.parent if checkpoint_file.parent.name == CHECKPOINT_DIR else checkpoint_file.parent

@@ -1,0 +1,311 @@
+"""Presets for the DayDreaming agent, its baselines and the training loop.
+
+Three presets, built by :func:`get_preset`:
+
+``smoke``
+    For tests: tiny widths, sequences of 8, batch 4, a handful of updates, two
+    short prefill episodes. One end-to-end run takes seconds on one CPU core.
+``cpu``
+    For a 2-core CPU: the paper's protocol shape (prefill, pretraining, N
+    updates per episode) at reduced widths, batch and update counts; a run is
+    tens of minutes.
+``paper``
+    Exactly the DayDreaming paper (section II-C and III): k = 32, H = 15,
+    batch 32, beta = 1, gamma = 0.99, lambda = 0.95, Adam lr 1e-4 for every
+    network, 30 prefill episodes, 2000 pretraining updates, 200 updates per
+    episode, 3 evaluation episodes every 5 training episodes. The paper does not
+    give layer widths; they are DreamerV2's ``dmc`` config
+    (danijar/dreamerv2 ``configs.yaml``, ``defaults`` + ``dmc``): RSSM deter 200,
+    hidden 200, 32 x 32 categoricals; CNN encoder depth 48 with kernels
+    [4, 4, 4, 4]; decoder depth 48 with kernels [5, 5, 6, 6]; reward, critic and
+    actor MLPs 4 x 400 ELU; KL balance 0.8 and free nats 1.0; actor min std 0.1;
+    actor entropy 1e-4; slow critic copied every 100 updates; Adam eps 1e-5 and
+    gradient clipping at norm 100.
+
+Every field is documented where it is declared and validated in
+``__post_init__`` (``ValueError`` naming the field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+AgentName = Literal["daydreaming", "dreamerv2", "drqv2"]
+PresetName = Literal["smoke", "cpu", "paper"]
+AGENT_NAMES: tuple[str, ...] = ("daydreaming", "dreamerv2", "drqv2")
+PRESET_NAMES: tuple[str, ...] = ("smoke", "cpu", "paper")
+
+
+def _positive(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise ValueError(f"{type(obj).__name__}.{name} must be > 0, got {name}={value!r}")
+
+
+def _non_negative(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value >= 0:
+            raise ValueError(f"{type(obj).__name__}.{name} must be >= 0, got {name}={value!r}")
+
+
+def _unit_interval(obj: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{type(obj).__name__}.{name} must be in [0, 1], got {name}={value!r}")
+
+
+@dataclass
+class WorldModelConfig:
+    """RSSM world model (eqs. (1)-(6)); shared by DayDreaming and DreamerV2."""
+
+    deter_dim: int = 200
+    """Size of the GRU's deterministic state h_t (eq. (1a))."""
+    hidden_dim: int = 200
+    """Width of the RSSM's hidden layers (GRU input, prior and posterior MLPs)."""
+    stoch_groups: int = 32
+    """Number of categorical variables in z_t (eq. (1b), (1c))."""
+    stoch_classes: int = 32
+    """Classes per categorical variable in z_t."""
+    unimix: float = 0.0
+    """Mix of the uniform distribution into every categorical (DreamerV3's 0.01); 0 disables it."""
+    cnn_depth: int = 48
+    """Channels of the first encoder/decoder conv; layers use 1x, 2x, 4x, 8x this."""
+    mlp_units: int = 400
+    """Width of the reward, continue, actor and critic MLPs."""
+    mlp_layers: int = 4
+    """Hidden layers in those MLPs."""
+    contrast_dim: int = 128
+    """Size of the projections compared by InfoNCE (eq. (3))."""
+    contrast_negatives: Literal["batch", "sequence"] = "batch"
+    """InfoNCE negatives: every other sample of the batch (B*T, CURL style, a superset of eq. (3)'s), or only the
+    other time steps of the same sequence (eq. (3) read literally)."""
+    momentum_tau: float = 0.05
+    """EMA rate of the momentum encoder per update: theta_m <- (1 - tau) theta_m + tau theta (CURL uses 0.05)."""
+    crop_pad_px: int = 4
+    """Random crop: the image is padded by this many pixels (edge replicate) and cropped back; 0 disables it."""
+    kl_scale: float = 1.0
+    """beta in eq. (6)."""
+    kl_balance: float = 0.8
+    """DreamerV2 KL balancing: weight of the prior-side term alpha in alpha*KL[sg(q)||p] + (1-alpha)*KL[q||sg(p)]."""
+    kl_free_nats: float = 1.0
+    """Free nats: the KL loss is max(mean KL, free) (DreamerV2 dmc: 1.0); 0 disables it."""
+    predict_continue: bool = True
+    """Add a Bernoulli continue head for 1 - is_terminal (not in the paper; the envs terminate when out of area)."""
+    image_loss_scale: float = 1.0
+    """DreamerV2 only: weight of the image reconstruction log-likelihood."""
+    lr: float = 1e-4
+    """Adam learning rate of the world model."""
+    adam_eps: float = 1e-5
+    """Adam epsilon of every optimizer."""
+    grad_clip_norm: float = 100.0
+    """Global gradient-norm clip of every optimizer."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",
+                  "contrast_dim", "lr", "adam_eps", "grad_clip_norm")
+        _non_negative(self, "mlp_layers", "crop_pad_px", "kl_scale", "kl_free_nats", "image_loss_scale")
+        _unit_interval(self, "unimix", "momentum_tau", "kl_balance")
+        if self.stoch_classes < 2:
+            raise ValueError(f"WorldModelConfig.stoch_classes must be >= 2, got {self.stoch_classes=}")
+        if self.contrast_negatives not in ("batch", "sequence"):
+            raise ValueError(f"WorldModelConfig.contrast_negatives must be 'batch' or 'sequence', got {self.contrast_negatives=}")
+
+
+@dataclass
+class BehaviorConfig:
+    """Actor-critic in imagination (eqs. (7)-(10))."""
+
+    imag_horizon: int = 15
+    """H: imagined steps per rollout (eq. (8))."""
+    discount: float = 0.99
+    """gamma in eq. (8)."""
+    lambda_: float = 0.95
+    """lambda in eq. (8)."""
+    actor_grad: Literal["reinforce", "dynamics"] = "reinforce"
+    """Actor gradient: 'reinforce' is eq. (10) (log-prob times advantage); 'dynamics' backpropagates V_lambda through
+    the world model (DreamerV2's dmc choice)."""
+    actor_entropy: float = 1e-4
+    """Weight of the actor's entropy bonus."""
+    actor_min_std: float = 0.1
+    """Lower bound of the actor's Gaussian std (in normalised action units)."""
+    actor_max_std: float = 1.0
+    """Upper bound of the actor's Gaussian std."""
+    slow_critic_every: int = 100
+    """The target critic used for V_lambda is copied from the critic every this many updates."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-4
+    """Adam learning rate of the critic."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std")
+        _non_negative(self, "actor_entropy")
+        _unit_interval(self, "discount", "lambda_")
+        if self.actor_grad not in ("reinforce", "dynamics"):
+            raise ValueError(f"BehaviorConfig.actor_grad must be 'reinforce' or 'dynamics', got {self.actor_grad=}")
+        if not self.actor_max_std > self.actor_min_std:
+            raise ValueError(f"BehaviorConfig.actor_max_std must exceed actor_min_std, got {self.actor_max_std=}, {self.actor_min_std=}")
+
+
+@dataclass
+class DrQConfig:
+    """DrQ-v2 baseline (Yarats et al. 2021), model free; defaults are its DMC values."""
+
+    cnn_channels: int = 32
+    """Channels of every encoder conv (3x3; the first has stride 2)."""
+    feature_dim: int = 50
+    """Size of the trunk (Linear + LayerNorm + tanh) on top of the encoder."""
+    hidden_dim: int = 1024
+    """Width of the actor and twin-critic MLPs."""
+    batch_size: int = 256
+    """Transitions per update."""
+    n_step: int = 3
+    """n in the n-step TD target."""
+    discount: float = 0.99
+    """gamma of the TD target."""
+    critic_tau: float = 0.01
+    """EMA rate of the target critic."""
+    std_init: float = 1.0
+    """Exploration std at env step 0 (linear schedule)."""
+    std_final: float = 0.1
+    """Exploration std after std_decay_steps env steps."""
+    std_decay_steps: int = 100_000
+    """Env steps over which the exploration std decays linearly."""
+    std_clip: float = 0.3
+    """Clip of the target-policy smoothing noise."""
+    crop_pad_px: int = 4
+    """Random-shift augmentation: pad (edge replicate) and crop back by this many pixels."""
+    lr: float = 1e-4
+    """Adam learning rate of encoder, actor and critic."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "cnn_channels", "feature_dim", "hidden_dim", "batch_size", "n_step", "std_decay_steps", "lr")
+        _non_negative(self, "std_init", "std_final", "std_clip", "crop_pad_px")
+        _unit_interval(self, "discount", "critic_tau")
+
+
+@dataclass
+class LoopConfig:
+    """The paper's training protocol (section III-A) and the replay."""
+
+    seq_len: int = 32
+    """k: length of the sequences the world model trains on."""
+    batch_size: int = 32
+    """Sequences per world-model update."""
+    prefill_episodes: int = 30
+    """Episodes collected with the uniform random policy before any update."""
+    pretrain_updates: int = 2000
+    """Updates after prefill and before the first policy episode."""
+    updates_per_episode: int = 200
+    """Updates after each collected training episode."""
+    train_episodes: int = 100
+    """Policy episodes collected after prefill (the run ends after these)."""
+    eval_every_episodes: int = 5
+    """Evaluate every this many training episodes."""
+    eval_episodes: int = 3
+    """Episodes per evaluation (policy mode, no exploration noise)."""
+    replay_capacity_steps: int = 1_000_000
+    """Replay capacity in stored frames; the oldest episodes are evicted beyond it."""
+    max_episode_steps: int | None = None
+    """Override of the env's 200-step truncation (None keeps the env's)."""
+    checkpoint_every_episodes: int = 1
+    """Write a checkpoint every this many training episodes (also after prefill and after pretraining)."""
+    log_every_updates: int = 50
+    """Average and log update metrics every this many updates."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "seq_len", "batch_size", "eval_every_episodes", "replay_capacity_steps",
+                  "checkpoint_every_episodes", "log_every_updates")
+        _non_negative(self, "prefill_episodes", "pretrain_updates", "updates_per_episode", "train_episodes",
+                      "eval_episodes")
+        if self.max_episode_steps is not None and self.max_episode_steps <= 0:
+            raise ValueError(f"LoopConfig.max_episode_steps must be > 0 or None, got {self.max_episode_steps=}")
+
+
+@dataclass
+class Config:
+    """A whole preset: world model, behaviour, DrQ-v2 and loop settings."""
+
+    preset: str = "paper"
+    """Name of the preset this config was built from."""
+    world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
+    """World-model settings (DayDreaming, DreamerV2)."""
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    """Actor-critic settings (DayDreaming, DreamerV2)."""
+    drq: DrQConfig = field(default_factory=DrQConfig)
+    """DrQ-v2 settings."""
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    """Training-protocol settings."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESET_NAMES:
+            raise ValueError(f"Config.preset must be one of {PRESET_NAMES}, got {self.preset=}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Config":
+        """Rebuild a config written by :meth:`to_dict` (unknown keys raise ValueError naming them)."""
+        parts: dict[str, Any] = {}
+        sub = {"world_model": WorldModelConfig, "behavior": BehaviorConfig, "drq": DrQConfig, "loop": LoopConfig}
+        for key, value in data.items():
+            if key in sub:
+                known = {f.name for f in dataclasses.fields(sub[key])}
+                unknown = set(value) - known
+                if unknown:
+                    raise ValueError(f"config.{key} has unknown fields {sorted(unknown)}")
+                parts[key] = sub[key](**value)
+            elif key == "preset":
+                parts[key] = value
+            else:
+                raise ValueError(f"config has unknown field {key!r}")
+        return cls(**parts)
+
+
+def paper() -> Config:
+    """The DayDreaming paper's settings with DreamerV2-dmc widths (see the module docstring)."""
+    return Config(preset="paper")
+
+
+def cpu() -> Config:
+    """Reduced widths and update counts for a 2-core CPU (tens of minutes for a Reach-sim run)."""
+    return Config(
+        preset="cpu",
+        world_model=WorldModelConfig(deter_dim=128, hidden_dim=128, stoch_groups=16, stoch_classes=16, cnn_depth=16,
+                                     mlp_units=128, mlp_layers=2, contrast_dim=64, lr=3e-4),
+        behavior=BehaviorConfig(imag_horizon=15, actor_grad="dynamics", actor_lr=1e-4, critic_lr=1e-4,
+                                slow_critic_every=50),
+        drq=DrQConfig(cnn_channels=16, feature_dim=50, hidden_dim=256, batch_size=128, std_decay_steps=20_000),
+        loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=5, pretrain_updates=200, updates_per_episode=50,
+                        train_episodes=40, replay_capacity_steps=200_000),
+    )
+
+
+def smoke() -> Config:
+    """Tiny everything, for tests: one end-to-end run takes seconds on one core."""
+    return Config(
+        preset="smoke",
+        world_model=WorldModelConfig(deter_dim=16, hidden_dim=16, stoch_groups=4, stoch_classes=4, cnn_depth=4,
+                                     mlp_units=16, mlp_layers=1, contrast_dim=8),
+        behavior=BehaviorConfig(imag_horizon=4, slow_critic_every=2),
+        drq=DrQConfig(cnn_channels=4, feature_dim=8, hidden_dim=16, batch_size=8, std_decay_steps=100),
+        loop=LoopConfig(seq_len=8, batch_size=4, prefill_episodes=2, pretrain_updates=2, updates_per_episode=2,
+                        train_episodes=2, eval_every_episodes=2, eval_episodes=1, replay_capacity_steps=10_000,
+                        max_episode_steps=12, log_every_updates=2),
+    )
+
+
+PRESETS = {"smoke": smoke, "cpu": cpu, "paper": paper}
+
+
+def get_preset(name: str) -> Config:
+    """Build a fresh :class:`Config` for preset ``name`` ('smoke', 'cpu' or 'paper')."""
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {PRESET_NAMES}, got {name=}")
+    return PRESETS[name]()

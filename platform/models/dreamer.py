@@ -1,0 +1,186 @@
+"""DayDreaming and DreamerV2 agents: a world model plus an actor-critic trained in imagination (eqs. (7)-(10))."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from simreal.constants import OBS_IMAGE
+
+from . import losses
+from .agent_base import Agent, _clip_and_step
+from .config import BehaviorConfig, WorldModelConfig
+from .nets import check_shape, mlp
+from .rssm import RSSMState
+from .world_model import Representation, WorldModel
+
+
+class Actor(nn.Module):
+    """Eq. (7b): q_a(a~_t | z~_t, h_t), a Gaussian with mean tanh(mu) and std in [min_std, max_std].
+
+    Actions sent to the env and to the model are clipped to [-1, 1] (the
+    clip is part of the environment; log-probs are of the unclipped sample).
+    DreamerV2 uses a truncated normal; this is the simpler clipped Gaussian.
+    """
+
+    def __init__(self, feature_dim: int, action_dim: int, units: int, layers: int, min_std: float, max_std: float):
+        super().__init__()
+        self.net = mlp(feature_dim, 2 * action_dim, units, layers)
+        self.action_dim, self.min_std, self.max_std = action_dim, min_std, max_std
+
+    def forward(self, features: torch.Tensor) -> torch.distributions.Normal:
+        mean, std = self.net(features).chunk(2, -1)
+        std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
+        return torch.distributions.Normal(torch.tanh(mean), std)
+
+
+class Critic(nn.Module):
+    """Eq. (7a): q_v(v~_t | z~_t, h_t), a unit-variance Gaussian; forward returns its mean (...,)."""
+
+    def __init__(self, feature_dim: int, units: int, layers: int):
+        super().__init__()
+        self.net = mlp(feature_dim, 1, units, layers)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.net(features).squeeze(-1)
+
+
+class DreamerAgent(Agent):
+    """DayDreaming (``representation='contrastive'``) or DreamerV2 (``'reconstruction'``)."""
+
+    def __init__(self, wm_cfg: WorldModelConfig, ac_cfg: BehaviorConfig, action_dim: int,
+                 representation: Representation, image_hw: tuple[int, int] = (64, 64)):
+        super().__init__()
+        self.name = "daydreaming" if representation == "contrastive" else "dreamerv2"
+        self.wm_cfg, self.ac_cfg, self.action_dim = wm_cfg, ac_cfg, action_dim
+        self.world_model = WorldModel(wm_cfg, action_dim, representation, image_hw)
+        feat = self.world_model.rssm.feature_dim
+        self.actor = Actor(feat, action_dim, wm_cfg.mlp_units, wm_cfg.mlp_layers, ac_cfg.actor_min_std,
+                           ac_cfg.actor_max_std)
+        self.critic = Critic(feat, wm_cfg.mlp_units, wm_cfg.mlp_layers)
+        self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self._build_optimizers()
+
+    def parts(self) -> dict[str, list[nn.Module]]:
+        return {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}
+
+    def _build_optimizers(self) -> None:
+        def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+            return torch.optim.Adam(params, lr=lr, eps=self.wm_cfg.adam_eps)
+
+        self._wm_params = self.world_model.trainable_parameters()
+        self._actor_params = [p for p in self.actor.parameters() if p.requires_grad]
+        self._critic_params = [p for p in self.critic.parameters() if p.requires_grad]
+        self.optimizers = {}
+        for key, params, lr in (("world_model", self._wm_params, self.wm_cfg.lr),
+                                ("actor", self._actor_params, self.ac_cfg.actor_lr),
+                                ("critic", self._critic_params, self.ac_cfg.critic_lr)):
+            if params:
+                self.optimizers[key] = adam(params, lr)
+
+    # ----- acting ------------------------------------------------------------------------------------------------
+    def initial_state(self, batch: int) -> tuple[RSSMState, torch.Tensor]:
+        return self.world_model.rssm.initial(batch), torch.zeros(batch, self.action_dim)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], is_first: torch.Tensor, state: tuple[RSSMState, torch.Tensor] | None,
+            explore: bool) -> tuple[torch.Tensor, tuple[RSSMState, torch.Tensor]]:
+        images = obs[OBS_IMAGE]
+        B = images.shape[0]
+        if state is None:
+            state = self.initial_state(B)
+        latent, prev_action = state
+        embed = self.world_model.embed(images)
+        latent = self.world_model.rssm.observe_step(latent, prev_action, embed, is_first)
+        dist = self.actor(latent.features())
+        action = (dist.sample() if explore else dist.mean).clamp(-1.0, 1.0)
+        return action, (latent, action)
+
+    # ----- updates -----------------------------------------------------------------------------------------------
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """One world-model update (eq. (6)) then one imagination + actor-critic update (eqs. (7)-(10))."""
+        metrics = self.update_world_model(batch)[1]
+        metrics.update(self.update_behavior(self._last_post))
+        return metrics
+
+    def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[RSSMState, dict[str, torch.Tensor]]:
+        loss, post, metrics = self.world_model.loss(batch)
+        if "world_model" in self.optimizers:
+            opt = self.optimizers["world_model"]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            metrics["wm/grad_norm"] = _clip_and_step(opt, self._wm_params, self.wm_cfg.grad_clip_norm)
+            self.world_model.update_momentum()
+        self._last_post = post.detach()
+        return self._last_post, metrics
+
+    def imagine(self, start: RSSMState, horizon: int) -> dict[str, torch.Tensor]:
+        """Roll the prior (eqs. (1a), (1b)) forward ``horizon`` steps from ``start`` (N, ...) with the actor (eq. (7b)).
+
+        Returns features (H+1, N, F), log_prob (H, N), entropy (H, N). With
+        ``actor_grad='reinforce'`` the dynamics run without gradients (only the
+        actor's log-probs need them); with ``'dynamics'`` gradients flow through
+        the sampled actions (reparameterised) and the model.
+        """
+        rssm = self.world_model.rssm
+        through_dynamics = self.ac_cfg.actor_grad == "dynamics"
+        state = start
+        feats = [state.features()]
+        log_probs, entropies = [], []
+        for _ in range(horizon):
+            dist = self.actor(feats[-1] if through_dynamics else feats[-1].detach())
+            action = dist.rsample() if through_dynamics else dist.sample()
+            log_probs.append(dist.log_prob(action.detach()).sum(-1))
+            entropies.append(dist.entropy().sum(-1))
+            with torch.set_grad_enabled(through_dynamics):
+                state, _ = rssm.imagine_step(state, action.clamp(-1.0, 1.0))
+            feats.append(state.features())
+        return {"features": torch.stack(feats, 0), "log_prob": torch.stack(log_probs, 0),
+                "entropy": torch.stack(entropies, 0)}
+
+    def update_behavior(self, post: RSSMState) -> dict[str, torch.Tensor]:
+        """Eqs. (7)-(10) on imagined rollouts of length H from every posterior state of the batch."""
+        cfg = self.ac_cfg
+        start = post.detach().flatten()  # (N = B*T, ...)
+        imag = self.imagine(start, cfg.imag_horizon)
+        feats = imag["features"]  # (H+1, N, F)
+        H, N = feats.shape[0] - 1, feats.shape[1]
+        check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
+        with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
+            reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
+            cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
+            discount = cfg.discount * cont  # (H, N)
+        with torch.no_grad():
+            slow_value = self.slow_critic(feats)  # (H+1, N)
+        target = losses.lambda_return(reward, slow_value, discount, cfg.lambda_)  # (H, N), eq. (8)
+        with torch.no_grad():
+            weight = torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0).cumprod(0)  # (H, N)
+        metrics: dict[str, torch.Tensor] = {}
+        if "actor" in self.optimizers:
+            a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1], weight,
+                                       cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
+            opt = self.optimizers["actor"]
+            opt.zero_grad(set_to_none=True)
+            grads = torch.autograd.grad(a_loss, self._actor_params, allow_unused=True)
+            for p, g in zip(self._actor_params, grads):
+                p.grad = g
+            metrics["actor/grad_norm"] = _clip_and_step(opt, self._actor_params, self.wm_cfg.grad_clip_norm)
+            metrics["actor/loss"] = a_loss.detach()
+        if "critic" in self.optimizers:
+            value = self.critic(feats[:-1].detach())  # (H, N)
+            c_loss = losses.critic_loss(value, target.detach(), weight)  # eq. (9)
+            opt = self.optimizers["critic"]
+            opt.zero_grad(set_to_none=True)
+            c_loss.backward()
+            metrics["critic/grad_norm"] = _clip_and_step(opt, self._critic_params, self.wm_cfg.grad_clip_norm)
+            metrics["critic/loss"] = c_loss.detach()
+            metrics["critic/value"] = value.mean().detach()
+        self.update_count += 1
+        if int(self.update_count) % cfg.slow_critic_every == 0:
+            self.slow_critic.load_state_dict(self.critic.state_dict())
+        metrics["actor/entropy"] = imag["entropy"].mean().detach()
+        metrics["actor/imag_reward"] = reward.mean().detach()
+        metrics["actor/lambda_return"] = target.mean().detach()
+        return metrics

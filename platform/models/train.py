@@ -1,0 +1,373 @@
+"""Training loop (the paper's protocol, section III-A), resumable from its run directory.
+
+    prefill:   ``prefill_episodes`` episodes with the uniform random policy
+    pretrain:  ``pretrain_updates`` updates
+    then for each of ``train_episodes`` episodes:
+               one rollout with the exploring policy, then ``updates_per_episode`` updates;
+               every ``eval_every_episodes`` episodes, ``eval_episodes`` evaluation episodes
+
+Entry points: :class:`TrainArgs` + :func:`run_train` (``simreal train``), or
+:func:`train` with env factories. Re-running with the same ``run_dir`` resumes
+from ``checkpoints/latest.json`` and prints ``resuming from step N``.
+Metrics (``wm/...``, ``actor/...``, ``critic/...``, ``eval/...``, ``episode/...``)
+go to TensorBoard (``run_dir/tb``) and ``run_dir/metrics.jsonl``.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from .agent_base import Agent
+from .agents import make_agent
+from .checkpoint import REPLAY_DIR, atomic_write_text, find_checkpoint, load_checkpoint, save_checkpoint
+from .config import AgentName, Config, PresetName, get_preset
+from .logger import MetricsLogger, make_progress
+from .replay import Replay
+from .rollout import EpisodeStats, episode_seed, random_policy, run_episode
+
+EnvFactory = Callable[[], gym.Env]
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class TrainArgs:
+    """``simreal train``: train an agent on an env, resuming if ``run_dir`` holds a checkpoint."""
+
+    env: str = "simreal/Reach-sim-v0"
+    """Gymnasium id, e.g. simreal/Reach-sim-v0 or simreal/Push-real-v0."""
+    agent: AgentName = "daydreaming"
+    """Which agent: DayDreaming (contrastive world model), DreamerV2 (decoder) or DrQ-v2 (model free)."""
+    preset: PresetName = "cpu"
+    """Size preset: smoke (tests, seconds), cpu (tens of minutes), paper (the paper's settings)."""
+    run_dir: Path = Path("runs/train")
+    """Where config.json, checkpoints, replay, metrics.jsonl and TensorBoard logs go; reused to resume."""
+    seed: int = 0
+    """Seed of torch, the replay sampler and every env reset."""
+    init: Path | None = None
+    """Checkpoint (run dir or .pt) whose model weights initialise a fresh run (pretrained agent)."""
+    freeze: tuple[str, ...] = ()
+    """Named parts kept fixed, e.g. encoder rssm reward actor critic (see Agent.parts())."""
+    gap: str | None = None
+    """Reality gap preset for -real envs (passed to gymnasium.make as gap=)."""
+    env_kwargs: dict[str, str] = field(default_factory=dict)
+    """Extra keyword arguments for gymnasium.make, as strings."""
+    max_episode_steps: int | None = None
+    """Override of the preset's / env's episode length."""
+    train_episodes: int | None = None
+    """Override of the preset's number of training episodes (also when resuming)."""
+    num_threads: int | None = None
+    """torch intra-op threads (None: torch's default)."""
+    progress: bool = True
+    """Show a rich progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.max_episode_steps is not None and self.max_episode_steps <= 0:
+            raise ValueError(f"TrainArgs.max_episode_steps must be > 0, got {self.max_episode_steps=}")
+        if self.train_episodes is not None and self.train_episodes < 0:
+            raise ValueError(f"TrainArgs.train_episodes must be >= 0, got {self.train_episodes=}")
+        self.run_dir = Path(self.run_dir)
+        self.freeze = tuple(self.freeze)
+
+
+def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] | None = None,
+                max_episode_steps: int | None = None) -> EnvFactory:
+    """A factory for ``gymnasium.make(env_id, ...)``; importing simreal.envs registers the simreal ids."""
+    kwargs: dict[str, Any] = dict(env_kwargs or {})
+    if gap is not None:
+        kwargs["gap"] = gap
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+
+    def make() -> gym.Env:
+        if env_id.startswith("simreal/"):
+            import simreal.envs  # noqa: F401  (registers the ids)
+        return gym.make(env_id, **kwargs)
+
+    return make
+
+
+def to_torch_batch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """numpy replay batch -> torch tensors (no copies where the dtype already matches)."""
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
+
+
+def agent_policy(agent: Agent, explore: bool) -> Callable[[dict[str, np.ndarray], bool, Any], tuple[np.ndarray, Any]]:
+    def policy(obs: dict[str, np.ndarray], is_first: bool, state: Any) -> tuple[np.ndarray, Any]:
+        return agent.act_numpy(obs, is_first, state, explore)
+
+    return policy
+
+
+def _rng_state() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    random.setstate(state["python"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def load_agent_weights(agent: Agent, path: Path) -> dict[str, Any]:
+    """Load the model weights of the checkpoint at ``path`` into ``agent`` (names and shapes must match)."""
+    ckpt = load_checkpoint(path)
+    if ckpt.get("agent") != agent.name:
+        raise ValueError(f"init checkpoint {path} holds a {ckpt.get('agent')!r} agent, this run trains {agent.name!r}")
+    try:
+        agent.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0:3]
+        raise ValueError(f"init checkpoint {path} does not match the agent's sizes (preset?): {' '.join(first)}") from None
+    return ckpt
+
+
+class Trainer:
+    """The loop's state: agent, replay, counters; :meth:`run` executes the protocol from wherever it stands."""
+
+    def __init__(self, cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path,
+                 seed: int, init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
+                 progress: bool = True, print_fn: Callable[[str], None] = print):
+        self.cfg, self.agent_name, self.run_dir, self.seed = cfg, agent_name, Path(run_dir), seed
+        self.make_env, self.make_eval_env = make_env, make_eval_env
+        self.meta = dict(meta or {})
+        self.print = print_fn
+        self.progress_enabled = progress
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.env = make_env()
+        self.eval_env: gym.Env | None = None
+        space = self.env.action_space
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"action space must be a 1-D Box, got {space}")
+        self.action_dim = int(space.shape[0])
+        image_space = self.env.observation_space["image"]
+        self.image_hw = tuple(int(x) for x in image_space.shape[:2])
+        self.counters = {"env_steps": 0, "prefill_episodes": 0, "pretrain_updates": 0, "train_episodes": 0,
+                         "updates": 0}
+        seed_everything(seed)
+        self.agent = make_agent(agent_name, cfg, self.action_dim, self.image_hw)
+        self.replay = Replay(cfg.loop.replay_capacity_steps, seed=seed, action_dim=self.action_dim)
+        self.resumed_from: int | None = None
+        ckpt_file = find_checkpoint(self.run_dir)
+        if ckpt_file is not None:
+            self._resume(ckpt_file, freeze)
+        else:
+            if init is not None:
+                load_agent_weights(self.agent, Path(init))
+            if freeze:
+                self.agent.freeze(freeze)
+        self.logger = MetricsLogger(self.run_dir)
+        self._pending: dict[str, list[torch.Tensor]] = {}
+
+    # ----- checkpoint --------------------------------------------------------------------------------------------
+    def _resume(self, ckpt_file: Path, freeze: tuple[str, ...]) -> None:
+        ckpt = torch.load(ckpt_file, map_location="cpu", weights_only=True)
+        if ckpt.get("agent") != self.agent_name:
+            raise ValueError(f"{self.run_dir} holds a {ckpt.get('agent')!r} run; asked to train {self.agent_name!r}")
+        frozen = tuple(ckpt.get("frozen", ()))
+        if frozen:
+            self.agent.freeze(frozen)
+        if freeze and tuple(freeze) != frozen:
+            self.print(f"note: resuming keeps the run's frozen parts {frozen}, not {tuple(freeze)}")
+        self.agent.load_state_dict(ckpt["model"])
+        self.agent.load_optimizer_state(ckpt["optim"])
+        self.counters.update(ckpt["counters"])
+        self.replay = Replay.load(self.run_dir / REPLAY_DIR, ckpt["replay"], self.action_dim)
+        _set_rng_state(ckpt["rng"])
+        self.resumed_from = int(self.counters["env_steps"])
+        self.print(f"resuming from step {self.counters['env_steps']} (env steps; "
+                   f"{self.counters['train_episodes']} training episodes, {self.counters['updates']} updates, "
+                   f"replay {self.replay.num_steps} frames in {self.replay.num_episodes} episodes)")
+
+    def save(self) -> Path:
+        manifest = self.replay.save(self.run_dir / REPLAY_DIR)
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "agent": self.agent_name,
+            "config": self.cfg.to_dict(),
+            "action_dim": self.action_dim,
+            "image_hw": list(self.image_hw),
+            "meta": self.meta,
+            "frozen": list(self.agent.frozen),
+            "model": self.agent.state_dict(),
+            "optim": self.agent.optimizer_state(),
+            "counters": dict(self.counters),
+            "rng": _rng_state(),
+            "replay": manifest,
+        }
+        path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload)
+        Replay.prune(self.run_dir / REPLAY_DIR, manifest["episode_ids"])
+        return path
+
+    # ----- pieces ------------------------------------------------------------------------------------------------
+    def _sample_batch(self) -> dict[str, torch.Tensor]:
+        loop = self.cfg.loop
+        if self.agent_name == "drqv2":
+            return to_torch_batch(self.replay.sample_nstep(self.cfg.drq.batch_size, self.cfg.drq.n_step,
+                                                           self.cfg.drq.discount))
+        return to_torch_batch(self.replay.sample_sequences(loop.batch_size, loop.seq_len))
+
+    def _update(self) -> None:
+        metrics = self.agent.update(self._sample_batch())
+        self.counters["updates"] += 1
+        for k, v in metrics.items():
+            self._pending.setdefault(k, []).append(v.detach())
+        if self.counters["updates"] % self.cfg.loop.log_every_updates == 0:
+            self._flush_metrics()
+
+    def _flush_metrics(self) -> None:
+        if not self._pending:
+            return
+        means = {k: float(torch.stack(v).float().mean()) for k, v in self._pending.items()}
+        self._pending = {}
+        self.logger.log(means, self.counters["env_steps"], self.counters["updates"])
+
+    def _collect(self, policy: Callable, seed: int) -> EpisodeStats:
+        episode, stats = run_episode(self.env, policy, seed)
+        self.replay.add_episode(episode)
+        self.counters["env_steps"] += stats.length_steps
+        return stats
+
+    def evaluate(self, episodes: int, stream: int = 2) -> dict[str, float]:
+        """``episodes`` policy-mode episodes (no exploration noise) on the eval env: ``eval/...`` metrics."""
+        if self.eval_env is None:
+            self.eval_env = self.make_eval_env()
+        policy = agent_policy(self.agent, explore=False)
+        stats = [run_episode(self.eval_env, policy, episode_seed(self.seed, stream,
+                                                                 self.counters["train_episodes"] * 1000 + i))[1]
+                 for i in range(episodes)]
+        return {"eval/return": float(np.mean([s.return_ for s in stats])),
+                "eval/length": float(np.mean([s.length_steps for s in stats])),
+                "eval/out_of_area": float(np.mean([s.out_of_area for s in stats])),
+                "eval/success": float(np.mean([s.success for s in stats]))}
+
+    # ----- protocol ----------------------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        loop = self.cfg.loop
+        t0 = time.time()
+        last_eval: dict[str, float] = {}
+        with make_progress(self.progress_enabled) as progress:
+            total = loop.prefill_episodes + loop.train_episodes
+            task = progress.add_task("train", total=total,
+                                     completed=self.counters["prefill_episodes"] + self.counters["train_episodes"])
+            # Prefill with the random policy (extra episodes while the replay is shorter than one sequence).
+            def prefill_pending() -> bool:
+                return (self.counters["prefill_episodes"] < loop.prefill_episodes
+                        or self.replay.num_steps < loop.seq_len)
+
+            if prefill_pending():
+                while prefill_pending():
+                    i = self.counters["prefill_episodes"]
+                    progress.update(task, description=f"prefill {i + 1}/{loop.prefill_episodes}")
+                    stats = self._collect(random_policy(self.env.action_space, episode_seed(self.seed, 0, i)),
+                                          episode_seed(self.seed, 0, i))
+                    self.counters["prefill_episodes"] += 1
+                    self.logger.log({"episode/return": stats.return_, "episode/length": stats.length_steps,
+                                     "episode/out_of_area": float(stats.out_of_area), "episode/prefill": 1.0},
+                                    self.counters["env_steps"], self.counters["updates"])
+                    progress.advance(task)
+                self.save()
+            # Pretraining updates.
+            if self.counters["pretrain_updates"] < loop.pretrain_updates:
+                progress.update(task, description=f"pretrain {loop.pretrain_updates} updates")
+                while self.counters["pretrain_updates"] < loop.pretrain_updates:
+                    self._update()
+                    self.counters["pretrain_updates"] += 1
+                self._flush_metrics()
+                self.save()
+            # Episodes: one rollout, N updates, periodic evaluation and checkpoint.
+            while self.counters["train_episodes"] < loop.train_episodes:
+                e = self.counters["train_episodes"]
+                progress.update(task, description=f"episode {e + 1}/{loop.train_episodes} "
+                                                  f"step {self.counters['env_steps']}")
+                stats = self._collect(agent_policy(self.agent, explore=True), episode_seed(self.seed, 1, e))
+                self.logger.log({"episode/return": stats.return_, "episode/length": stats.length_steps,
+                                 "episode/out_of_area": float(stats.out_of_area), "episode/prefill": 0.0},
+                                self.counters["env_steps"], self.counters["updates"])
+                for _ in range(loop.updates_per_episode):
+                    self._update()
+                self._flush_metrics()
+                self.counters["train_episodes"] += 1
+                if self.counters["train_episodes"] % loop.eval_every_episodes == 0 and loop.eval_episodes > 0:
+                    last_eval = self.evaluate(loop.eval_episodes)
+                    self.logger.log(last_eval, self.counters["env_steps"], self.counters["updates"])
+                    progress.console.log(f"episode {self.counters['train_episodes']} step {self.counters['env_steps']}"
+                                         f" eval return {last_eval['eval/return']:.1f}")
+                if (self.counters["train_episodes"] % loop.checkpoint_every_episodes == 0
+                        or self.counters["train_episodes"] == loop.train_episodes):
+                    self.save()
+                progress.advance(task)
+        self.logger.flush()
+        return {"counters": dict(self.counters), "last_eval": last_eval, "wall_s": time.time() - t0,
+                "resumed_from": self.resumed_from}
+
+    def close(self) -> None:
+        self.logger.close()
+        self.env.close()
+        if self.eval_env is not None:
+            self.eval_env.close()
+
+
+def train(cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path, seed: int = 0,
+          init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
+          progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) the protocol in ``run_dir`` with envs from the given factories; returns a summary."""
+    trainer = Trainer(cfg, agent_name, make_env, make_eval_env, run_dir, seed, init, freeze, meta, progress)
+    try:
+        return trainer.run()
+    finally:
+        trainer.close()
+
+
+def resolve_config(args: TrainArgs) -> Config:
+    """The preset with the args' overrides; a resumed run keeps its saved config (only train_episodes changes)."""
+    saved = Path(args.run_dir) / "config.json"
+    if saved.exists() and find_checkpoint(args.run_dir) is not None:
+        cfg = Config.from_dict(json.loads(saved.read_text())["config"])
+    else:
+        cfg = get_preset(args.preset)
+        if args.max_episode_steps is not None:
+            cfg.loop.max_episode_steps = args.max_episode_steps
+    if args.train_episodes is not None:
+        cfg.loop.train_episodes = args.train_episodes
+    return cfg
+
+
+def run_train(args: TrainArgs) -> dict[str, Any]:
+    """Entry point of ``simreal train``: resolve the config, save it as run_dir/config.json, train or resume."""
+    if args.num_threads is not None:
+        torch.set_num_threads(args.num_threads)
+    cfg = resolve_config(args)
+    run_dir = Path(args.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
+    args_dict["freeze"] = list(args.freeze)
+    atomic_write_text(run_dir / "config.json", json.dumps({"args": args_dict, "config": cfg.to_dict()}, indent=2))
+    make = env_factory(args.env, args.gap, args.env_kwargs, cfg.loop.max_episode_steps)
+    meta = {"env": args.env, "gap": args.gap, "env_kwargs": dict(args.env_kwargs),
+            "max_episode_steps": cfg.loop.max_episode_steps, "seed": args.seed, "preset": cfg.preset}
+    return train(cfg, args.agent, make, make, run_dir, args.seed, args.init, args.freeze, meta, args.progress)
+
+
+def main() -> None:
+    import tyro
+
+    summary = run_train(tyro.cli(TrainArgs))
+    print(json.dumps(summary["counters"]))
+
+
+if __name__ == "__main__":
+    main()

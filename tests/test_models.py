@@ -1,0 +1,562 @@
+"""Unit tests of simreal.models: shapes and masks, the equations against hand computations, gradients,
+learning on a fixed dataset, determinism, replay, configs, save/load round trips."""
+
+from __future__ import annotations
+
+import ast
+import copy
+import dataclasses
+import inspect
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from simreal.constants import KEY_IMAGE
+from simreal.models import config as config_mod
+from simreal.models import losses
+from simreal.models.agents import make_agent
+from simreal.models.config import get_preset
+from simreal.models.nets import random_crop
+from simreal.models.replay import Replay, validate_episode
+from simreal.models.rssm import RSSM, sample_straight_through
+
+torch.set_num_threads(1)
+
+AGENTS = ("daydreaming", "dreamerv2", "drqv2")
+
+
+def dot_images(B: int, T: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images of a dot moving with the actions (a small, learnable fixed dataset)."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(10, 54, (B, 2))
+    images = np.full((B, T, 64, 64, 3), 30, np.uint8)
+    actions = np.zeros((B, T, 3), np.float32)
+    for t in range(T):
+        if t > 0:
+            actions[:, t] = rng.uniform(-1, 1, (B, 3))
+            pos = np.clip(pos + 3 * actions[:, t, :2], 4, 59)
+        for b in range(B):
+            y, x = pos[b].astype(int)
+            images[b, t, y - 3:y + 4, x - 3:x + 4] = (220, 40, 40)
+    return torch.from_numpy(images), torch.from_numpy(actions)
+
+
+def seq_batch(B: int = 4, T: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
+    images, actions = dot_images(B, T, seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    reward = torch.linspace(0, 1, T).repeat(B, 1)
+    is_terminal = torch.zeros(B, T, dtype=torch.bool)
+    is_terminal[0, -1] = True
+    return {"image": images, "action": actions, "reward": reward, "is_first": is_first, "is_terminal": is_terminal}
+
+
+def drq_batch(B: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
+    images, actions = dot_images(B, 2, seed)
+    return {"image": images[:, 0].contiguous(), "next_image": images[:, 1].contiguous(), "action": actions[:, 1],
+            "reward": torch.rand(B, generator=torch.Generator().manual_seed(seed)), "discount": torch.full((B,), 0.97)}
+
+
+def batch_for(name: str, seed: int = 0) -> dict[str, torch.Tensor]:
+    return drq_batch(seed=seed) if name == "drqv2" else seq_batch(seed=seed)
+
+
+# ----- shapes and masks ----------------------------------------------------------------------------------------------
+
+def test_observe_shapes_and_shape_errors_name_the_dims():
+    rssm = RSSM(action_dim=3, embed_dim=10, deter_dim=6, hidden_dim=5, groups=4, classes=3)
+    B, T = 2, 5
+    post, post_logits, prior_logits = rssm.observe(torch.randn(B, T, 10), torch.randn(B, T, 3),
+                                                   torch.zeros(B, T, dtype=torch.bool))
+    assert post.deter.shape == (B, T, 6) and post.stoch.shape == (B, T, 12)
+    assert post_logits.shape == prior_logits.shape == (B, T, 4, 3)
+    assert post.features().shape == (B, T, 6 + 12)
+    # stoch is one-hot per group in value
+    groups = post.stoch.detach().reshape(B, T, 4, 3)
+    torch.testing.assert_close(groups.sum(-1), torch.ones(B, T, 4))
+    assert torch.equal(groups.round(), groups.round().abs()) and ((groups - groups.round()).abs() < 1e-6).all()
+    with pytest.raises(ValueError, match=r"B, T = 2, 5.*\(2, 5, 3\).*\(2, 5, 2\)"):
+        rssm.observe(torch.randn(B, T, 10), torch.randn(B, T, 2), torch.zeros(B, T, dtype=torch.bool))
+
+
+def test_is_first_resets_the_state():
+    torch.manual_seed(0)
+    rssm = RSSM(action_dim=2, embed_dim=7, deter_dim=8, hidden_dim=6, groups=3, classes=4)
+    B, T, reset_at = 3, 6, 3
+    embed_a, embed_b = torch.randn(B, T, 7), torch.randn(B, T, 7)
+    embed_b[:, reset_at:] = embed_a[:, reset_at:]  # same future, different past
+    actions_a, actions_b = torch.randn(B, T, 2), torch.randn(B, T, 2)
+    actions_b[:, reset_at + 1:] = actions_a[:, reset_at + 1:]
+    first = torch.zeros(B, T, dtype=torch.bool)
+    first[:, 0] = first[:, reset_at] = True
+    post_a, logits_a, _ = rssm.observe(embed_a, actions_a, first)
+    post_b, logits_b, _ = rssm.observe(embed_b, actions_b, first)
+    # Before the reset the histories differ; at the reset h and the posterior no longer depend on them.
+    assert not torch.allclose(post_a.deter[:, reset_at - 1], post_b.deter[:, reset_at - 1])
+    torch.testing.assert_close(post_a.deter[:, reset_at], post_b.deter[:, reset_at])
+    torch.testing.assert_close(logits_a[:, reset_at], logits_b[:, reset_at])
+    # ...and h after a reset is f(0, 0, 0), the same as at t = 0 of a fresh sequence.
+    torch.testing.assert_close(post_a.deter[:, reset_at], rssm.deterministic_step(
+        torch.zeros(B, 8), torch.zeros(B, 12), torch.zeros(B, 2)))
+
+
+def test_observe_equals_step_by_step_filtering():
+    torch.manual_seed(1)
+    rssm = RSSM(action_dim=3, embed_dim=9, deter_dim=8, hidden_dim=6, groups=4, classes=5, unimix=0.01)
+    B, T = 2, 5
+    embed, action = torch.randn(B, T, 9), torch.randn(B, T, 3)
+    first = torch.zeros(B, T, dtype=torch.bool)
+    first[:, 0] = True
+    first[1, 2] = True
+    torch.manual_seed(5)
+    post, _, prior_logits = rssm.observe(embed, action, first)
+    torch.manual_seed(5)
+    state = rssm.initial(B)
+    for t in range(T):
+        state = rssm.observe_step(state, action[:, t], embed[:, t], first[:, t])
+        torch.testing.assert_close(state.deter, post.deter[:, t])
+        torch.testing.assert_close(state.stoch, post.stoch[:, t])
+    assert prior_logits.shape == (B, T, 4, 5)
+
+
+def test_straight_through_sample_is_onehot_with_probability_gradients():
+    logits = torch.randn(5, 4, 6, requires_grad=True)
+    sample, _ = sample_straight_through(logits)
+    torch.testing.assert_close(sample.detach().sum(-1), torch.ones(5, 4))
+    assert ((sample.detach() - sample.detach().round()).abs() < 1e-6).all()
+    weights = torch.randn(5, 4, 6)
+    (sample * weights).sum().backward()
+    probs_logits = logits.detach().clone().requires_grad_(True)
+    (probs_logits.softmax(-1) * weights).sum().backward()
+    torch.testing.assert_close(logits.grad, probs_logits.grad)
+
+
+def test_random_crop_shifts_each_image_within_pad():
+    images = torch.arange(4 * 8 * 8 * 3, dtype=torch.int64).remainder(251).to(torch.uint8).reshape(4, 8, 8, 3)
+    torch.manual_seed(0)
+    out = random_crop(images, pad_px=2)
+    assert out.shape == images.shape and out.dtype == torch.uint8
+    for n in range(4):
+        matches = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                   if torch.equal(out[n, 2:6, 2:6], images[n, 2 + dy:6 + dy, 2 + dx:6 + dx])]
+        assert matches, f"image {n} is not a shift within +-2 px"
+    assert torch.equal(random_crop(images, pad_px=0), images)
+
+
+# ----- equations against hand computations ---------------------------------------------------------------------------
+
+def test_categorical_kl_matches_hand_computation():
+    post = torch.tensor([[[1.0, 0.0, -1.0], [0.5, 0.5, 0.0]]])  # (1, G=2, C=3)
+    prior = torch.tensor([[[0.0, 0.0, 0.0], [2.0, -1.0, 0.0]]])
+
+    def softmax(xs):
+        e = [math.exp(x) for x in xs]
+        return [v / sum(e) for v in e]
+
+    expected = 0.0
+    for g in range(2):
+        q, p = softmax(post[0, g].tolist()), softmax(prior[0, g].tolist())
+        expected += sum(qi * (math.log(qi) - math.log(pi)) for qi, pi in zip(q, p))
+    got = losses.categorical_kl(post, prior)
+    assert got.shape == (1,)
+    assert got.item() == pytest.approx(expected, rel=1e-5)
+    # free nats and balancing: value is max(KL, free) whatever the balance
+    loss, value = losses.kl_loss(post[None], prior[None], balance=0.8, free_nats=0.0)
+    assert loss.item() == pytest.approx(expected, rel=1e-5) and value.item() == pytest.approx(expected, rel=1e-5)
+    loss_free, _ = losses.kl_loss(post[None], prior[None], balance=0.8, free_nats=expected + 1.0)
+    assert loss_free.item() == pytest.approx(expected + 1.0)
+
+
+def test_kl_balance_splits_gradients_between_prior_and_posterior():
+    post = torch.randn(2, 3, 4, requires_grad=True)
+    prior = torch.randn(2, 3, 4, requires_grad=True)
+    grads = {}
+    for balance in (0.8, 0.5):
+        post.grad = prior.grad = None
+        losses.kl_loss(post, prior, balance, 0.0)[0].backward()
+        grads[balance] = (post.grad.clone(), prior.grad.clone())
+    # prior-side share 0.8 vs 0.5: prior gradient scales by 0.8/0.5, posterior by 0.2/0.5
+    torch.testing.assert_close(grads[0.8][1], grads[0.5][1] * 0.8 / 0.5)
+    torch.testing.assert_close(grads[0.8][0], grads[0.5][0] * 0.2 / 0.5)
+
+
+def test_infonce_matches_hand_computation():
+    q = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    k = torch.tensor([[0.5, 0.2], [0.1, 0.9], [0.3, 0.3]])
+    w = torch.tensor([[1.0, 0.5], [0.0, 2.0]])
+
+    def score(i, j):
+        return sum(q[i, a].item() * w[a, b].item() * k[j, b].item() for a in range(2) for b in range(2))
+
+    def nce(negatives_of):
+        total = 0.0
+        for i in range(3):
+            denom = sum(math.exp(score(i, j)) for j in negatives_of(i))
+            total += -math.log(math.exp(score(i, i)) / denom)
+        return total / 3
+
+    loss, acc = losses.infonce_loss(q, k, w)
+    assert loss.item() == pytest.approx(nce(lambda i: range(3)), rel=1e-5)
+    groups = torch.tensor([0, 0, 1])  # sample 2 is alone in its sequence: its loss is 0
+    loss_seq, _ = losses.infonce_loss(q, k, w, groups)
+    assert loss_seq.item() == pytest.approx(nce(lambda i: [j for j in range(3) if groups[j] == groups[i]]), rel=1e-5)
+    expected_acc = np.mean([max(range(3), key=lambda j: score(i, j)) == i for i in range(3)])
+    assert acc.item() == pytest.approx(expected_acc)
+
+
+def test_infonce_takes_no_gradient_through_the_key():
+    q = torch.randn(4, 3, requires_grad=True)
+    k = torch.randn(4, 3, requires_grad=True)
+    losses.infonce_loss(q, k, torch.eye(3))[0].backward()
+    assert q.grad is not None and k.grad is None
+
+
+def test_lambda_return_equals_eq8_weighted_sum_of_n_step_returns():
+    torch.manual_seed(0)
+    H, N, gamma, lam = 5, 3, 0.9, 0.7
+    reward, value = torch.randn(H, N), torch.randn(H + 1, N)
+    discount = torch.full((H, N), gamma)
+    got = losses.lambda_return(reward, value, discount, lam)
+    assert got.shape == (H, N)
+    for tau in range(H):
+        horizon = H - tau  # steps left to the end of the imagined rollout
+
+        def n_step(n):  # V_N^n(s_tau): n rewards then bootstrap
+            return sum(gamma**i * reward[tau + i] for i in range(n)) + gamma**n * value[tau + n]
+
+        expected = (1 - lam) * sum(lam ** (n - 1) * n_step(n) for n in range(1, horizon)) \
+            + lam ** (horizon - 1) * n_step(horizon)
+        torch.testing.assert_close(got[tau], expected)
+
+
+def test_lambda_return_shape_error_names_shapes():
+    with pytest.raises(ValueError, match=r"\(3, 2\).*\(3, 2\).*\(3, 2\)"):
+        losses.lambda_return(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3, 2), 0.95)
+
+
+def test_actor_loss_reinforce_pushes_up_better_than_expected_actions():
+    log_prob = torch.zeros(2, 1, requires_grad=True)
+    target, baseline = torch.tensor([[2.0], [0.0]]), torch.tensor([[1.0], [1.0]])
+    loss = losses.actor_loss(log_prob, torch.zeros(2, 1), target, baseline, torch.ones(2, 1), 0.0, "reinforce")
+    loss.backward()
+    assert log_prob.grad[0, 0] < 0 < log_prob.grad[1, 0]  # descent raises log q where V_lambda > v
+
+
+# ----- gradients ------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_gradients_reach_every_trainable_parameter(name):
+    torch.manual_seed(0)
+    cfg = get_preset("smoke")
+    cfg.world_model.kl_free_nats = 0.0  # below the free nats the KL (rightly) sends no gradient to the prior
+    agent = make_agent(name, cfg, action_dim=3)
+    agent.update(batch_for(name))
+    trained = {id(p) for opt in agent.optimizers.values() for g in opt.param_groups for p in g["params"]}
+    names = {id(p): n for n, p in agent.named_parameters()}
+    for opt in agent.optimizers.values():
+        for group in opt.param_groups:
+            for p in group["params"]:
+                assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reached {names[id(p)]}"
+    untrained = [n for n, p in agent.named_parameters() if id(p) not in trained]
+    allowed = ("momentum_", "slow_critic", "critic_target")
+    assert all(any(a in n for a in allowed) for n in untrained), untrained
+    if name == "daydreaming":
+        momentum = list(agent.world_model.momentum_encoder.parameters()) + list(agent.world_model.momentum_proj.parameters())
+        assert momentum and all(p.grad is None and not p.requires_grad for p in momentum)
+
+
+def test_momentum_encoder_follows_the_online_encoder_by_ema():
+    torch.manual_seed(0)
+    agent = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
+    wm = agent.world_model
+    before = [p.detach().clone() for p in wm.momentum_encoder.parameters()]
+    agent.update(seq_batch())
+    tau = wm.cfg.momentum_tau
+    for p_old, p_m, p_online in zip(before, wm.momentum_encoder.parameters(), wm.encoder.parameters()):
+        torch.testing.assert_close(p_m, (1 - tau) * p_old + tau * p_online)
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_frozen_parts_do_not_change(name):
+    torch.manual_seed(0)
+    agent = make_agent(name, get_preset("smoke"), action_dim=3)
+    agent.freeze(("encoder", "actor"))
+    frozen = {n: p.detach().clone() for n, p in agent.named_parameters()
+              if n.startswith(("encoder", "world_model.encoder.", "actor"))}
+    others = {n: p.detach().clone() for n, p in agent.named_parameters() if n.startswith(("critic.", "world_model.rssm"))}
+    agent.update(batch_for(name))
+    for n, p in agent.named_parameters():
+        if n in frozen:
+            assert torch.equal(p, frozen[n]), f"frozen {n} changed"
+    assert any(not torch.equal(p, others[n]) for n, p in agent.named_parameters() if n in others)
+    with pytest.raises(ValueError, match="unknown part"):
+        agent.freeze(("nonexistent",))
+
+
+# ----- learning and determinism -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["daydreaming", "dreamerv2"])
+def test_world_model_loss_falls_on_a_fixed_dataset(name):
+    torch.manual_seed(0)
+    cfg = get_preset("smoke")
+    cfg.world_model.kl_free_nats = 0.0
+    cfg.world_model.lr = 3e-3
+    agent = make_agent(name, cfg, action_dim=3)
+    batch = seq_batch(B=4, T=8, seed=3)
+    values, rep = [], []
+    image_nll_floor = 64 * 64 * 3 * 0.5 * math.log(2 * math.pi)  # constant of the unit-variance Gaussian
+    for _ in range(50):
+        _, metrics = agent.update_world_model(batch)
+        values.append(float(metrics["wm/loss"]))
+        rep.append(float(metrics["wm/contrast_loss"]) if name == "daydreaming"
+                   else float(metrics["wm/image_nll"]) - image_nll_floor)
+    assert np.mean(values[-5:]) < np.mean(values[:5]) - 0.5, values
+    assert np.mean(rep[-5:]) < 0.9 * np.mean(rep[:5]), rep
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_first_updates_are_deterministic_given_a_seed(name):
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(123)
+        agent = make_agent(name, get_preset("smoke"), action_dim=3)
+        metrics = [agent.update(batch_for(name, seed=s)) for s in range(2)]
+        runs.append((agent.state_dict(), metrics))
+    (sd_a, m_a), (sd_b, m_b) = runs
+    for key in sd_a:
+        assert torch.equal(sd_a[key], sd_b[key]), key
+    for step_a, step_b in zip(m_a, m_b):
+        assert step_a.keys() == step_b.keys()
+        for key in step_a:
+            assert torch.equal(step_a[key], step_b[key]), key
+    torch.manual_seed(124)
+    other = make_agent(name, get_preset("smoke"), action_dim=3)
+    assert any(not torch.equal(other.state_dict()[k], sd_a[k]) for k in sd_a if sd_a[k].is_floating_point())
+
+
+# ----- save / load ---------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_save_load_round_trip(name, tmp_path):
+    torch.manual_seed(0)
+    agent = make_agent(name, get_preset("smoke"), action_dim=2)
+    batch = batch_for(name)
+    batch["action"] = batch["action"][..., :2].contiguous()
+    agent.update(batch)
+    path = tmp_path / "agent.pt"
+    torch.save({"model": agent.state_dict(), "optim": agent.optimizer_state()}, path)
+    torch.manual_seed(99)
+    clone = make_agent(name, get_preset("smoke"), action_dim=2)
+    data = torch.load(path, weights_only=True)
+    clone.load_state_dict(data["model"])
+    clone.load_optimizer_state(data["optim"])
+    for (n, a), (_, b) in zip(agent.state_dict().items(), clone.state_dict().items()):
+        assert torch.equal(a, b), n
+    obs = {"image": batch["image"].reshape(-1, 64, 64, 3)[:3].contiguous()}
+    first = torch.ones(3, dtype=torch.bool)
+    act_a, _ = agent.act(obs, first, None, explore=False)
+    act_b, _ = clone.act(obs, first, None, explore=False)
+    if name != "drqv2":  # the posterior sample is stochastic; same seed, same action
+        torch.manual_seed(7)
+        act_a, _ = agent.act(obs, first, None, explore=False)
+        torch.manual_seed(7)
+        act_b, _ = clone.act(obs, first, None, explore=False)
+    torch.testing.assert_close(act_a, act_b)
+    assert act_a.shape == (3, 2) and act_a.abs().max() <= 1.0
+    # the optimizers continue identically
+    torch.manual_seed(3)
+    agent.update(batch)
+    torch.manual_seed(3)
+    clone.update(batch)
+    for (n, a), (_, b) in zip(agent.state_dict().items(), clone.state_dict().items()):
+        assert torch.equal(a, b), n
+
+
+# ----- replay --------------------------------------------------------------------------------------------------------
+
+def make_episode(steps: int, action_dim: int = 3, terminal: bool = False, value: int = 0) -> dict[str, np.ndarray]:
+    n = steps + 1
+    action = np.random.default_rng(value).uniform(-1, 1, (n, action_dim)).astype(np.float32)
+    action[0] = 0
+    reward = np.arange(n, dtype=np.float32) / 10
+    reward[0] = 0
+    is_first, is_last, is_terminal = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+    is_first[0] = is_last[-1] = True
+    is_terminal[-1] = terminal
+    image = np.full((n, 64, 64, 3), value % 256, np.uint8)
+    image[:, 0, 0, 0] = np.arange(n) % 256  # frame index visible in the pixel
+    return {"image": image, "action": action, "reward": reward, "is_first": is_first, "is_last": is_last,
+            "is_terminal": is_terminal}
+
+
+def test_replay_capacity_evicts_oldest_episodes():
+    replay = Replay(capacity_steps=25, seed=0)
+    for i in range(4):
+        replay.add_episode(make_episode(9, value=i))  # 10 frames each
+    assert replay.num_steps == 20 and replay.num_episodes == 2
+    assert replay.episode_ids == [2, 3]
+
+
+def test_replay_sequences_cross_episodes_with_is_first():
+    replay = Replay(capacity_steps=1000, seed=0)
+    replay.add_episode(make_episode(2, value=1))  # 3 frames: shorter than the sequence
+    replay.add_episode(make_episode(6, value=2))
+    batch = replay.sample_sequences(batch=64, seq_len=5)
+    assert batch["image"].shape == (64, 5, 64, 64, 3) and batch["action"].shape == (64, 5, 3)
+    assert batch["is_first"].shape == (64, 5) and batch["image"].dtype == np.uint8
+    for b in range(64):
+        for t in range(5):
+            frame_index = batch["image"][b, t, 0, 0, 0]
+            assert batch["is_first"][b, t] == (frame_index == 0)
+    assert batch["is_first"][:, 1:].any(), "no window crossed the boundary"
+
+
+def test_replay_nstep_transitions_match_hand_computation():
+    replay = Replay(capacity_steps=1000, seed=1)
+    ep = make_episode(4, terminal=True, value=5)
+    replay.add_episode(ep)
+    out = replay.sample_nstep(batch=200, n_step=3, discount=0.5)
+    for i in range(200):
+        t = int(out["image"][i, 0, 0, 0])
+        m = min(3, 4 - t)
+        assert int(out["next_image"][i, 0, 0, 0]) == t + m
+        expected = sum(0.5**j * ep["reward"][t + 1 + j] for j in range(m))
+        assert out["reward"][i] == pytest.approx(expected)
+        assert out["discount"][i] == pytest.approx(0.0 if t + m == 4 else 0.5**m)
+        np.testing.assert_array_equal(out["action"][i], ep["action"][t + 1])
+    assert 4 not in set(out["image"][:, 0, 0, 0].tolist())  # the last frame starts no transition
+
+
+def test_replay_save_load_round_trip(tmp_path):
+    replay = Replay(capacity_steps=30, seed=3)
+    for i in range(4):
+        replay.add_episode(make_episode(9, value=i))
+    manifest = replay.save(tmp_path)
+    Replay.prune(tmp_path, manifest["episode_ids"])
+    assert sorted(p.name for p in tmp_path.glob("*.npz")) == [f"ep_{i:08d}.npz" for i in manifest["episode_ids"]]
+    loaded = Replay.load(tmp_path, manifest)
+    assert loaded.num_steps == replay.num_steps and loaded.episode_ids == replay.episode_ids
+    a, b = replay.sample_sequences(4, 6), loaded.sample_sequences(4, 6)  # same sampler state
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    (tmp_path / f"ep_{manifest['episode_ids'][0]:08d}.npz").unlink()
+    with pytest.raises(FileNotFoundError, match="ep_"):
+        Replay.load(tmp_path, manifest)
+
+
+def test_replay_ingests_dataset_episodes_and_validates():
+    replay = Replay(capacity_steps=1000)
+    ep = make_episode(5)
+    dataset_ep = {KEY_IMAGE: ep["image"], **{k: v for k, v in ep.items() if k != "image"}, "observation.state": np.zeros((6, 10))}
+    assert replay.ingest([dataset_ep, ep]) == 2 and replay.num_steps == 12
+    bad = dict(ep)
+    bad["reward"] = ep["reward"][:-1]
+    with pytest.raises(ValueError, match="'reward' has 5 frames"):
+        validate_episode(bad)
+    bad = dict(ep)
+    bad["is_first"] = np.zeros(6, bool)
+    with pytest.raises(ValueError, match="is_first"):
+        validate_episode(bad)
+
+
+# ----- configs -------------------------------------------------------------------------------------------------------
+
+def test_paper_preset_is_exactly_the_paper():
+    cfg = get_preset("paper")
+    assert (cfg.loop.seq_len, cfg.behavior.imag_horizon, cfg.loop.batch_size) == (32, 15, 32)
+    assert (cfg.world_model.kl_scale, cfg.behavior.discount, cfg.behavior.lambda_) == (1.0, 0.99, 0.95)
+    assert cfg.world_model.lr == cfg.behavior.actor_lr == cfg.behavior.critic_lr == 1e-4
+    assert (cfg.loop.prefill_episodes, cfg.loop.pretrain_updates, cfg.loop.updates_per_episode) == (30, 2000, 200)
+    assert (cfg.loop.eval_every_episodes, cfg.loop.eval_episodes) == (5, 3)
+    assert (cfg.world_model.stoch_groups, cfg.world_model.stoch_classes) == (32, 32)
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="deter_dim"):
+        config_mod.WorldModelConfig(deter_dim=0)
+    with pytest.raises(ValueError, match="discount"):
+        config_mod.BehaviorConfig(discount=1.5)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        config_mod.LoopConfig(max_episode_steps=0)
+    with pytest.raises(ValueError, match="preset"):
+        get_preset("huge")
+    cfg = get_preset("cpu")
+    assert config_mod.Config.from_dict(cfg.to_dict()) == cfg
+    bad = cfg.to_dict()
+    bad["loop"]["batchsize"] = 3
+    with pytest.raises(ValueError, match="batchsize"):
+        config_mod.Config.from_dict(bad)
+
+
+def test_every_config_field_has_a_docstring():
+    tree = ast.parse(inspect.getsource(config_mod))
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name.endswith("Config"):
+            body = node.body
+            for i, stmt in enumerate(body):
+                if isinstance(stmt, ast.AnnAssign):
+                    nxt = body[i + 1] if i + 1 < len(body) else None
+                    assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) \
+                        and isinstance(nxt.value.value, str) and len(nxt.value.value) > 10, \
+                        f"{node.name}.{stmt.target.id} has no docstring"
+
+
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "paper"])
+def test_every_preset_builds_every_agent(preset):
+    cfg = get_preset(preset)
+    for name in AGENTS:
+        agent = make_agent(name, copy.deepcopy(cfg), action_dim=3)
+        assert sum(p.numel() for p in agent.parameters()) > 0
+    assert dataclasses.asdict(cfg)["preset"] == preset
+
+
+# ----- properties ------------------------------------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(lengths=st.lists(st.integers(1, 12), min_size=1, max_size=5), seq_len=st.integers(1, 8),
+       batch=st.integers(1, 6), action_dim=st.sampled_from([2, 3]), capacity=st.integers(10, 60))
+def test_replay_sampling_properties(lengths, seq_len, batch, action_dim, capacity):
+    replay = Replay(capacity_steps=capacity, seed=0)
+    for i, n in enumerate(lengths):
+        replay.add_episode(make_episode(n, action_dim=action_dim, terminal=i % 2 == 0, value=i))
+    assert replay.num_steps <= capacity or replay.num_episodes == 1
+    assert replay.num_steps == sum(n + 1 for n in lengths[len(lengths) - replay.num_episodes:])
+    if replay.num_steps < seq_len:
+        with pytest.raises(ValueError, match="seq_len"):
+            replay.sample_sequences(batch, seq_len)
+        return
+    out = replay.sample_sequences(batch, seq_len)
+    assert out["image"].shape == (batch, seq_len, 64, 64, 3) and out["action"].shape == (batch, seq_len, action_dim)
+    for key in ("reward", "is_first", "is_last", "is_terminal"):
+        assert out[key].shape == (batch, seq_len)
+    # every frame after an is_last frame in a window starts a new episode
+    after_last = out["is_last"][:, :-1]
+    assert (out["is_first"][:, 1:][after_last]).all()
+    # actions and rewards are zero exactly on is_first frames (frame convention)
+    assert (out["reward"][out["is_first"]] == 0).all() and (out["action"][out["is_first"]] == 0).all()
+    n_out = replay.sample_nstep(batch, n_step=3, discount=0.9)
+    assert ((n_out["discount"] >= 0) & (n_out["discount"] <= 0.9 + 1e-6)).all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(H=st.integers(1, 6), N=st.integers(1, 4), lam=st.floats(0.0, 1.0), seed=st.integers(0, 1000))
+def test_lambda_return_limits(H, N, lam, seed):
+    g = torch.Generator().manual_seed(seed)
+    reward, value = torch.randn(H, N, generator=g), torch.randn(H + 1, N, generator=g)
+    discount = torch.rand(H, N, generator=g)
+    out = losses.lambda_return(reward, value, discount, lam)
+    assert out.shape == (H, N) and torch.isfinite(out).all()
+    # lambda = 0: one-step TD targets; lambda = 1: the discounted Monte-Carlo return bootstrapped at s_H
+    td = losses.lambda_return(reward, value, discount, 0.0)
+    torch.testing.assert_close(td, reward + discount * value[1:])
+    mc = losses.lambda_return(reward, value, discount, 1.0)
+    expected_last = value[-1]
+    for tau in reversed(range(H)):
+        expected_last = reward[tau] + discount[tau] * expected_last
+        torch.testing.assert_close(mc[tau], expected_last)

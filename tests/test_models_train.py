@@ -1,0 +1,162 @@
+"""End-to-end tests of the training loop on the real simreal/Reach-sim-v0 env with the smoke preset:
+every agent trains, resumes, survives kill -9, initialises from a pretrained run with frozen parts,
+and evaluates (table, eval.json, eval.md, recorded dataset)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from simreal.models import EvalArgs, TrainArgs, load_policy, run_evaluate, run_train
+from simreal.models.checkpoint import load_checkpoint
+
+torch.set_num_threads(1)
+
+ENV_ID = "simreal/Reach-sim-v0"
+AGENTS = ("daydreaming", "dreamerv2", "drqv2")
+
+
+def smoke_args(run_dir: Path, agent: str = "daydreaming", **kw) -> TrainArgs:
+    return TrainArgs(env=ENV_ID, agent=agent, preset="smoke", run_dir=run_dir, progress=False, num_threads=1, **kw)
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
+    run_dir = tmp_path / agent
+    summary = run_train(smoke_args(run_dir, agent))
+    counters = summary["counters"]
+    # smoke: 2 prefill episodes, 2 pretraining updates, 2 episodes x 2 updates
+    assert counters["prefill_episodes"] >= 2 and counters["train_episodes"] == 2
+    assert counters["pretrain_updates"] == 2 and counters["updates"] == 2 + 2 * 2
+    assert counters["env_steps"] > 0
+    assert summary["resumed_from"] is None
+    saved = json.loads((run_dir / "config.json").read_text())
+    assert saved["config"]["preset"] == "smoke" and saved["args"]["agent"] == agent
+    ckpt = load_checkpoint(run_dir)
+    assert ckpt["counters"] == counters
+    files = sorted(int(p.stem[3:]) for p in (run_dir / "replay").glob("ep_*.npz"))
+    assert files == sorted(ckpt["replay"]["episode_ids"])
+    assert len(files) == counters["prefill_episodes"] + 2  # prefill + training episodes, all within capacity
+    keys = set().union(*(r.keys() for r in read_metrics(run_dir)))
+    assert {"actor/loss", "critic/loss", "eval/return", "episode/return"} <= keys
+    if agent != "drqv2":
+        assert {"wm/loss", "wm/kl", "wm/reward_nll"} <= keys
+    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    # Re-running with the same run dir resumes (and, with more episodes, continues).
+    capsys.readouterr()
+    summary2 = run_train(smoke_args(run_dir, agent, train_episodes=3))
+    out = capsys.readouterr().out
+    assert f"resuming from step {counters['env_steps']}" in out
+    assert summary2["counters"]["train_episodes"] == 3
+    assert summary2["counters"]["updates"] == counters["updates"] + 2
+    assert summary2["counters"]["env_steps"] > counters["env_steps"]
+
+
+def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
+    run_dir = tmp_path / "killed"
+    code = ("import sys, torch; torch.set_num_threads(1); from simreal.models.train import main; "
+            "sys.argv = sys.argv[:1] + sys.argv[1:]; main()")
+    cmd = [sys.executable, "-c", code, "--env", ENV_ID, "--agent", "daydreaming", "--preset", "smoke", "--run-dir",
+           str(run_dir), "--train-episodes", "100000", "--no-progress", "--num-threads", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    pointer = run_dir / "checkpoints" / "latest.json"
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:
+            if pointer.exists():
+                ckpt = load_checkpoint(run_dir)
+                if ckpt["counters"]["train_episodes"] >= 2:
+                    break
+            if proc.poll() is not None:
+                pytest.fail(f"training exited early: {proc.stdout.read().decode()[-2000:]}")
+            time.sleep(0.2)
+        else:
+            pytest.fail("no checkpoint after 2 training episodes within 120 s")
+        time.sleep(0.3)  # let it get into the middle of something
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    ckpt = load_checkpoint(run_dir)  # whatever checkpoint survived the kill
+    before = ckpt["counters"]
+    stored_frames = ckpt["replay"]["num_steps"]
+    resumed = subprocess.run(cmd[:cmd.index("--train-episodes") + 1] + [str(before["train_episodes"] + 2),
+                                                                      "--no-progress", "--num-threads", "1"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-2000:]
+    assert f"resuming from step {before['env_steps']} " in resumed.stdout
+    assert f"replay {stored_frames} frames" in resumed.stdout  # the replay came back intact
+    after = load_checkpoint(run_dir)["counters"]
+    assert after["train_episodes"] == before["train_episodes"] + 2
+    assert after["env_steps"] > before["env_steps"]
+    assert after["updates"] == before["updates"] + 2 * 2
+
+
+def test_init_from_pretrained_with_frozen_parts(tmp_path):
+    pre = tmp_path / "pretrained"
+    run_train(smoke_args(pre))
+    pretrained = load_checkpoint(pre)["model"]
+    run_dir = tmp_path / "adapted"
+    run_train(smoke_args(run_dir, init=pre, freeze=("encoder", "rssm")))
+    ckpt = load_checkpoint(run_dir)
+    assert ckpt["frozen"] == ["encoder", "rssm"]
+    model = ckpt["model"]
+    for key, value in model.items():
+        if key.startswith(("world_model.encoder.", "world_model.rssm.")):
+            assert torch.equal(value, pretrained[key]), f"frozen {key} changed"
+    assert any(not torch.equal(model[k], pretrained[k]) for k in model if k.startswith("actor."))
+    with pytest.raises(ValueError, match="dreamerv2"):
+        run_train(smoke_args(tmp_path / "wrong", "dreamerv2", init=pre))
+
+
+def test_evaluate_prints_the_paper_table_and_records_a_dataset(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_train(smoke_args(run_dir))
+    capsys.readouterr()
+    record = tmp_path / "dataset"
+    summary = run_evaluate(EvalArgs(checkpoint=run_dir, episodes=2, max_episode_steps=10, record=record))
+    out = capsys.readouterr().out
+    for row in ("out-of-area times", "failures", "average return", "time steps", "episodes"):
+        assert row in out
+    assert summary["eval_episodes"] == 2 and len(summary["per_episode"]) == 2
+    assert summary["time_steps"] == load_checkpoint(run_dir)["counters"]["env_steps"]
+    assert json.loads((run_dir / "eval.json").read_text())["failures"] == summary["failures"]
+    assert "out-of-area times" in (run_dir / "eval.md").read_text()
+    from simreal.data import EpisodeDataset
+
+    dataset = EpisodeDataset.open(record)
+    assert dataset.num_episodes == 2
+    lengths = [s["length_steps"] for s in summary["per_episode"]]
+    assert dataset.num_frames == sum(lengths) + 2
+
+
+def test_load_policy_acts_with_recurrent_state(tmp_path):
+    import gymnasium as gym
+
+    import simreal.envs  # noqa: F401
+
+    run_dir = tmp_path / "run"
+    run_train(smoke_args(run_dir))
+    policy = load_policy(run_dir)
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=0)
+    policy.reset()
+    first = policy(obs)
+    assert first.shape == env.action_space.shape and first.dtype == np.float32 and np.abs(first).max() <= 1.0
+    assert policy._state is not None  # the RSSM state is carried to the next call
+    policy(env.step(first)[0])
+    env.close()
