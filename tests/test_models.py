@@ -244,6 +244,48 @@ def test_actor_loss_reinforce_pushes_up_better_than_expected_actions():
     assert log_prob.grad[0, 0] < 0 < log_prob.grad[1, 0]  # descent raises log q where V_lambda > v
 
 
+def _zero_heads(agent) -> None:
+    """Reward head 0 and continue head 1 everywhere, so only the critic can tell states apart."""
+    wm = agent.world_model
+    with torch.no_grad():
+        for head, bias in ((wm.reward_head, 0.0), (wm.continue_head, 20.0)):
+            for p in head.parameters():
+                p.zero_()
+            head[-1].bias.fill_(bias)
+
+
+def test_dynamics_actor_gradient_flows_through_the_slow_critic():
+    """actor_grad='dynamics' backpropagates V_lambda, which bootstraps from v(s_tau): with reward and continue
+    heads constant, the actor's only learning signal is the (slow) critic's value of the states it reaches."""
+    torch.manual_seed(0)
+    cfg = get_preset("smoke")
+    cfg.behavior.actor_grad = "dynamics"
+    cfg.behavior.actor_entropy = 0.0  # the entropy bonus alone would also give the actor a gradient
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    _zero_heads(agent)
+    post = agent.world_model.loss(seq_batch())[1].detach()
+    slow_before = [p.detach().clone() for p in agent.slow_critic.parameters()]
+    agent.update_behavior(post)
+    grads = [p.grad for p in agent.actor.parameters()]
+    assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0, \
+        "no gradient from the critic's values reached the actor"
+    assert all(p.grad is None and not p.requires_grad for p in agent.slow_critic.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(slow_before, agent.slow_critic.parameters()))
+
+
+def test_imagination_from_terminal_start_states_gets_no_weight():
+    """A rollout imagined from a terminal frame (the env ended there) must not train the critic."""
+    torch.manual_seed(0)
+    cfg = get_preset("smoke")
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    post = agent.world_model.loss(seq_batch())[1].detach()
+    B, T = post.deter.shape[:2]
+    agent.update_behavior(post, torch.ones(B, T, dtype=torch.bool))
+    assert all(float(p.grad.abs().sum()) == 0.0 for p in agent.critic.parameters())
+    agent.update_behavior(post, torch.zeros(B, T, dtype=torch.bool))
+    assert any(float(p.grad.abs().sum()) > 0.0 for p in agent.critic.parameters())
+
+
 # ----- gradients ------------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", AGENTS)

@@ -274,7 +274,14 @@ def paper() -> Config:
 
 
 def cpu() -> Config:
-    """Reduced widths and update counts for a 2-core CPU (tens of minutes for a Reach-sim run)."""
+    """Reduced widths and update counts for a 2-core CPU (tens of minutes for a Reach-sim run).
+
+    ``prefill_episodes=15``: Reach-sim starts the EE uniformly in the whole motion area, so random episodes are
+    often 1 step long (3 of the 5 prefill episodes of seed 0 were: 181 frames in all), and 200 pretraining updates
+    of 16 x 32 frames on so few frames overfit the world model and collapsed the actor's entropy to near its
+    minimum std before the first policy episode. 15 random episodes (about 1,900 frames at the random policy's
+    mean length of 126 steps) cost a few seconds of env time.
+    """
     return Config(
         preset="cpu",
         world_model=WorldModelConfig(deter_dim=128, hidden_dim=128, stoch_groups=16, stoch_classes=16, cnn_depth=16,
@@ -282,7 +289,7 @@ def cpu() -> Config:
         behavior=BehaviorConfig(imag_horizon=15, actor_grad="dynamics", actor_lr=1e-4, critic_lr=1e-4,
                                 slow_critic_every=50),
         drq=DrQConfig(cnn_channels=16, feature_dim=50, hidden_dim=256, batch_size=128, std_decay_steps=20_000),
-        loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=5, pretrain_updates=200, updates_per_episode=50,
+        loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=15, pretrain_updates=200, updates_per_episode=50,
                         train_episodes=40, replay_capacity_steps=200_000),
     )
 

@@ -102,7 +102,7 @@ class DreamerAgent(Agent):
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One world-model update (eq. (6)) then one imagination + actor-critic update (eqs. (7)-(10))."""
         metrics = self.update_world_model(batch)[1]
-        metrics.update(self.update_behavior(self._last_post))
+        metrics.update(self.update_behavior(self._last_post, batch.get("is_terminal")))
         return metrics
 
     def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[RSSMState, dict[str, torch.Tensor]]:
@@ -140,26 +140,41 @@ class DreamerAgent(Agent):
         return {"features": torch.stack(feats, 0), "log_prob": torch.stack(log_probs, 0),
                 "entropy": torch.stack(entropies, 0)}
 
-    def update_behavior(self, post: RSSMState) -> dict[str, torch.Tensor]:
-        """Eqs. (7)-(10) on imagined rollouts of length H from every posterior state of the batch."""
+    def update_behavior(self, post: RSSMState, is_terminal: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Eqs. (7)-(10) on imagined rollouts of length H from every posterior state of the batch.
+
+        ``is_terminal`` (B, T), where given, marks start states that ended their
+        episode (out of area): their imagined rollouts get zero weight in the
+        actor and critic losses (DreamerV2's ``true_first``), since nothing
+        follows a terminal state in the real env.
+
+        With ``actor_grad='dynamics'`` the slow critic's values v(s_tau) that
+        bootstrap V_lambda are evaluated *with* gradients to the imagined
+        features (the slow critic's own weights stay fixed), as in DreamerV2:
+        otherwise the actor only sees the H imagined rewards and continue flags
+        and none of the critic's long-horizon information.
+        """
         cfg = self.ac_cfg
+        through_dynamics = cfg.actor_grad == "dynamics"
         start = post.detach().flatten()  # (N = B*T, ...)
         imag = self.imagine(start, cfg.imag_horizon)
         feats = imag["features"]  # (H+1, N, F)
         H, N = feats.shape[0] - 1, feats.shape[1]
         check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
-        with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
+        with torch.set_grad_enabled(through_dynamics):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
-        with torch.no_grad():
-            slow_value = self.slow_critic(feats)  # (H+1, N)
+            slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
         target = losses.lambda_return(reward, slow_value, discount, cfg.lambda_)  # (H, N), eq. (8)
         with torch.no_grad():
-            weight = torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0).cumprod(0)  # (H, N)
+            start_cont = torch.ones_like(discount[:1])
+            if is_terminal is not None:
+                start_cont = (~is_terminal.reshape(1, N)).to(discount.dtype)
+            weight = torch.cat([start_cont, discount[:-1]], 0).cumprod(0)  # (H, N)
         metrics: dict[str, torch.Tensor] = {}
         if "actor" in self.optimizers:
-            a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1], weight,
+            a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
                                        cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
             opt = self.optimizers["actor"]
             opt.zero_grad(set_to_none=True)
