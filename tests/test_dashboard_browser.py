@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from test_dashboard import make_all, panda_episode, write_dataset
+from conftest import wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = [
@@ -87,16 +88,6 @@ def tab(served, browser):
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def wait_until(pred, what: str, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def open_page(browser, app, width=1200, height=900):

@@ -22,6 +22,7 @@ import time
 import pytest
 
 from test_dashboard import panda_episode, write_dataset
+from conftest import wait_until as _wait_until
 
 msgspec = pytest.importorskip("msgspec")
 zstandard = pytest.importorskip("zstandard")
@@ -85,14 +86,10 @@ class HeadlessClient:
         self._reader.join(timeout=5)
 
 
+
 def wait_until(pred, what: str, timeout_s: float = 60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    """conftest.wait_until with a longer default: ten clients share two cores."""
+    return _wait_until(pred, what, timeout_s)
 
 
 @pytest.fixture(scope="module")
