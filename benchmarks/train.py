@@ -39,7 +39,7 @@ from simreal.models import losses
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
 from simreal.models.dreamer import DreamerAgent
-from simreal.models.nets import preprocess_images, random_crop
+from simreal.models.nets import preprocess_images
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
@@ -68,6 +68,26 @@ def synthetic_batch(B: int, T: int, action_dim: int, seed: int = 0) -> dict[str,
 
 
 # ----- the straightforward version ----------------------------------------------------------------------------------
+
+def naive_random_crop(images_u8: torch.Tensor, pad_px: int) -> torch.Tensor:
+    """The obvious random shift: per-pixel advanced indexing with clamped (edge-replicated) indices.
+
+    Draws its offsets in the same order as ``nets.random_crop`` (y then x, one (N,) draw each), so both see the
+    same crops after the same seed.
+    """
+    n, height, width, _ = images_u8.shape
+    off_y = torch.randint(0, 2 * pad_px + 1, (n,))
+    off_x = torch.randint(0, 2 * pad_px + 1, (n,))
+    rows = (torch.arange(height)[None] + off_y[:, None] - pad_px).clamp(0, height - 1)
+    cols = (torch.arange(width)[None] + off_x[:, None] - pad_px).clamp(0, width - 1)
+    return images_u8[torch.arange(n)[:, None, None], rows[:, :, None], cols[:, None, :]]
+
+
+def naive_sequential(net: torch.nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """Run an encoder / MLP ``Sequential`` layer by layer with torch's own ``F.elu`` for its activations."""
+    for layer in net:
+        x = layer(x) if isinstance(layer, (torch.nn.Linear, torch.nn.Conv2d)) else F.elu(x)
+    return x
 
 class Straightforward:
     """The same agent, computed the obvious way (see the module docstring); shares nothing with the fast path."""
@@ -104,8 +124,8 @@ class Straightforward:
         images = batch["image"]
         B, T = images.shape[:2]
         flat = images.flatten(0, 1)
-        view1 = random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
-        view2 = random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
+        view1 = naive_random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
+        view2 = naive_random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
         w = self._weights()
         deter = torch.zeros(B, rssm.deter_dim)
         stoch = torch.zeros(B, rssm.stoch_dim)
@@ -113,17 +133,17 @@ class Straightforward:
         post_l, prior_l = [], []
         for t in range(T):
             keep = (~batch["is_first"][:, t]).float()[:, None]
-            embed = wm.encoder(preprocess_images(view1[:, t]).contiguous())
+            embed = naive_sequential(wm.encoder.net, preprocess_images(view1[:, t]).contiguous()).flatten(1)
             with torch.no_grad():
-                keys.append(wm.momentum_proj(wm.momentum_encoder(preprocess_images(view2[:, t]).contiguous())))
+                keys.append(wm.momentum_proj(naive_sequential(wm.momentum_encoder.net, preprocess_images(view2[:, t]).contiguous()).flatten(1)))
             deter, prior = self._step(w, deter * keep, stoch * keep, batch["action"][:, t] * keep)
             logits = rssm.post_out(F.elu(F.linear(torch.cat([deter, embed], -1), w["post_w"], w["post_b"])))
             sample, logits = sample_straight_through(logits.unflatten(-1, (rssm.groups, rssm.classes)), rssm.unimix)
             stoch = sample.flatten(-2)
             feat = torch.cat([deter, stoch], -1)
-            rewards.append(wm.reward_head(feat).squeeze(-1))
+            rewards.append(naive_sequential(wm.reward_head, feat).squeeze(-1))
             if wm.continue_head is not None:
-                conts.append(wm.continue_head(feat).squeeze(-1))
+                conts.append(naive_sequential(wm.continue_head, feat).squeeze(-1))
             post_l.append(logits)
             prior_l.append(prior)
             deters.append(deter)
@@ -165,10 +185,12 @@ class Straightforward:
         rewards, conts, values, slow_values, log_probs, entropies = [], [], [], [], [], []
         feat = torch.cat([deter, stoch], -1)
         for _ in range(cfg.imag_horizon):
-            values.append(agent.critic(feat.detach()))
-            slow_values.append(agent.slow_critic(feat).detach())
+            values.append(naive_sequential(agent.critic.net, feat.detach()).squeeze(-1))
+            slow_values.append(naive_sequential(agent.slow_critic.net, feat).squeeze(-1).detach())
             dynamics = cfg.actor_grad == "dynamics"
-            dist = agent.actor(feat if dynamics else feat.detach())
+            mean, std = naive_sequential(agent.actor.net, feat if dynamics else feat.detach()).chunk(2, -1)
+            std = (agent.actor.max_std - agent.actor.min_std) * torch.sigmoid(std + 2.0) + agent.actor.min_std
+            dist = torch.distributions.Normal(torch.tanh(mean), std)
             action = dist.rsample() if dynamics else dist.sample()
             log_probs.append(dist.log_prob(action.detach()).sum(-1))
             entropies.append(dist.entropy().sum(-1))
@@ -176,10 +198,10 @@ class Straightforward:
             sample, _ = sample_straight_through(prior, rssm.unimix)
             stoch = sample.flatten(-2)
             feat = torch.cat([deter, stoch], -1)
-            rewards.append(wm.reward_head(feat).squeeze(-1))
-            conts.append(torch.sigmoid(wm.continue_head(feat).squeeze(-1)) if wm.continue_head is not None
+            rewards.append(naive_sequential(wm.reward_head, feat).squeeze(-1))
+            conts.append(torch.sigmoid(naive_sequential(wm.continue_head, feat).squeeze(-1)) if wm.continue_head is not None
                          else torch.ones_like(rewards[-1]))
-        slow_values.append(agent.slow_critic(feat).detach())
+        slow_values.append(naive_sequential(agent.slow_critic.net, feat).squeeze(-1).detach())
         reward, discount = torch.stack(rewards), cfg.discount * torch.stack(conts)
         slow = torch.stack(slow_values)
         target = losses.lambda_return(reward, slow, discount, cfg.lambda_)

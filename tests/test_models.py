@@ -18,7 +18,7 @@ from simreal.models import config as config_mod
 from simreal.models import losses
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
-from simreal.models.nets import random_crop
+from simreal.models.nets import crop_padded, elu, pad_replicate, random_crop, random_crop_offsets
 from simreal.models.replay import Replay, validate_episode
 from simreal.models.rssm import RSSM, sample_straight_through
 
@@ -143,6 +143,44 @@ def test_random_crop_shifts_each_image_within_pad():
                    if torch.equal(out[n, 2:6, 2:6], images[n, 2 + dy:6 + dy, 2 + dx:6 + dx])]
         assert matches, f"image {n} is not a shift within +-2 px"
     assert torch.equal(random_crop(images, pad_px=0), images)
+
+
+def test_crop_matches_torch_replicate_pad_and_slice():
+    images = torch.randint(0, 256, (6, 10, 12, 3), dtype=torch.uint8)
+    padded = pad_replicate(images, 3)
+    reference = torch.nn.functional.pad(images.permute(0, 3, 1, 2).float(), (3, 3, 3, 3), mode="replicate")
+    assert torch.equal(padded.float(), reference.permute(0, 2, 3, 1))
+    off_y, off_x = random_crop_offsets(6, 3, torch.Generator().manual_seed(1))
+    out = crop_padded(padded, 3, off_y, off_x)
+    for n in range(6):
+        y, x = int(off_y[n]), int(off_x[n])
+        assert torch.equal(out[n], padded[n, y:y + 10, x:x + 12])
+    views = random_crop(images, 3, torch.Generator().manual_seed(2), views=2)
+    assert len(views) == 2 and not torch.equal(views[0], views[1])
+
+
+def test_fast_elu_matches_torch_elu_values_and_gradients():
+    x = (torch.randn(2000, dtype=torch.float64) * 3).float()
+    x[:3] = torch.tensor([0.0, -1e-6, 1e-6])
+    x_ref = x.clone().requires_grad_(True)
+    x_fast = x.clone().requires_grad_(True)
+    weights = torch.randn(2000)
+    (torch.nn.functional.elu(x_ref) * weights).sum().backward()
+    y = elu(x_fast)
+    (y * weights).sum().backward()
+    torch.testing.assert_close(y, torch.nn.functional.elu(x), atol=1e-7, rtol=1e-6)
+    torch.testing.assert_close(x_fast.grad, x_ref.grad, atol=1e-7, rtol=1e-6)
+
+
+def test_straight_through_sampler_draws_with_the_categorical_probabilities():
+    probs = torch.tensor([[0.5, 0.0, 0.3, 0.2], [0.0, 0.0, 0.0, 1.0], [0.25, 0.25, 0.25, 0.25]])
+    logits = probs.clamp_min(1e-30).log().expand(20000, 3, 4)
+    torch.manual_seed(0)
+    sample, _ = sample_straight_through(logits)
+    freq = sample.detach().mean(0)
+    assert (freq[probs == 0] == 0).all()  # a zero-probability class is never drawn
+    # 20,000 draws: the standard error of a frequency is <= 0.0036; 5 sigma
+    torch.testing.assert_close(freq, probs, atol=0.018, rtol=0.0)
 
 
 # ----- equations against hand computations ---------------------------------------------------------------------------

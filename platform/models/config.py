@@ -281,6 +281,11 @@ def cpu() -> Config:
     of 16 x 32 frames on so few frames overfit the world model and collapsed the actor's entropy to near its
     minimum std before the first policy episode. 15 random episodes (about 1,900 frames at the random policy's
     mean length of 126 steps) cost a few seconds of env time.
+
+    ``updates_per_episode=25``, ``train_episodes=150``: on this CPU a run is bound by updates (~0.8 s each), while
+    an episode costs under 1.5 s of env and acting time, so data is nearly free; early policy episodes leave the
+    area within 10-30 steps, and 50 updates after each of them replayed those few frames hundreds of times. 25
+    updates per episode collect twice the data for the same compute; 150 episodes fill about an hour.
     """
     return Config(
         preset="cpu",
@@ -289,8 +294,8 @@ def cpu() -> Config:
         behavior=BehaviorConfig(imag_horizon=15, actor_grad="dynamics", actor_lr=1e-4, critic_lr=1e-4,
                                 slow_critic_every=50),
         drq=DrQConfig(cnn_channels=16, feature_dim=50, hidden_dim=256, batch_size=128, std_decay_steps=20_000),
-        loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=15, pretrain_updates=200, updates_per_episode=50,
-                        train_episodes=40, replay_capacity_steps=200_000),
+        loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=15, pretrain_updates=200, updates_per_episode=25,
+                        train_episodes=150, replay_capacity_steps=200_000),
     )
 
 

@@ -11,30 +11,57 @@ import torch
 from torch import nn
 
 
-def random_crop_indices(n: int, height: int, width: int, pad_px: int, generator: torch.Generator | None = None,
+def random_crop_offsets(n: int, pad_px: int, generator: torch.Generator | None = None,
                         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Row and column indices (n, H) and (n, W) of a random crop of an edge-padded image.
+    """Per-image integer offsets (n,), (n,) in [0, 2 * pad_px] of a random crop: DrQ's random shift."""
+    off_y = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator)
+    off_x = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator)
+    return off_y, off_x
 
-    Padding by ``pad_px`` with edge replication and cropping an H x W window at a
-    random integer offset in [0, 2*pad_px] is the same as indexing the unpadded
-    image with ``clamp(arange(H) + offset - pad_px, 0, H - 1)``; that is what is
-    returned, so no padded copy is made.
+
+def pad_replicate(images: torch.Tensor, pad_px: int) -> torch.Tensor:
+    """Edge-replicate padding of (N, H, W, C) images by ``pad_px`` on each side -> (N, H + 2p, W + 2p, C).
+
+    Slice copies into a preallocated tensor (interior, then the edge rows and
+    columns by broadcasting): on uint8 NHWC this is several times faster than
+    ``F.pad(mode='replicate')`` or ``index_select`` with clamped indices.
     """
-    off_y = torch.randint(0, 2 * pad_px + 1, (n, 1), generator=generator)
-    off_x = torch.randint(0, 2 * pad_px + 1, (n, 1), generator=generator)
-    rows = (torch.arange(height)[None] + off_y - pad_px).clamp_(0, height - 1)  # (n, H)
-    cols = (torch.arange(width)[None] + off_x - pad_px).clamp_(0, width - 1)  # (n, W)
-    return rows, cols
+    n, height, width, channels = images.shape
+    p = pad_px
+    out = images.new_empty((n, height + 2 * p, width + 2 * p, channels))
+    out[:, p:p + height, p:p + width] = images
+    out[:, :p, p:p + width] = images[:, :1]
+    out[:, p + height:, p:p + width] = images[:, -1:]
+    out[:, :, :p] = out[:, :, p:p + 1]
+    out[:, :, p + width:] = out[:, :, p + width - 1:p + width]
+    return out
 
 
-def random_crop(images_u8: torch.Tensor, pad_px: int, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Random crop (DrQ's random shift) of uint8 images (N, H, W, C); each image gets its own offset."""
+def crop_padded(padded: torch.Tensor, pad_px: int, off_y: torch.Tensor, off_x: torch.Tensor) -> torch.Tensor:
+    """Crop image n of ``padded`` (N, H + 2p, W + 2p, C) at (off_y[n], off_x[n]) back to (N, H, W, C).
+
+    One slice per image, stacked: each slice is H contiguous rows of W * C
+    values, so the copy runs at memcpy speed (per-pixel advanced indexing of the
+    same crop was about 10x slower on uint8).
+    """
+    height, width = padded.shape[1] - 2 * pad_px, padded.shape[2] - 2 * pad_px
+    return torch.stack([padded[i, y:y + height, x:x + width]
+                        for i, (y, x) in enumerate(zip(off_y.tolist(), off_x.tolist()))])
+
+
+def random_crop(images: torch.Tensor, pad_px: int, generator: torch.Generator | None = None, views: int = 1,
+                ) -> torch.Tensor | list[torch.Tensor]:
+    """Random crop (DrQ's random shift) of images (N, H, W, C): pad by ``pad_px`` (edge replicate), crop back.
+
+    Each image gets its own offset. With ``views > 1`` a list of that many
+    independently cropped copies is returned, sharing one padded copy (the
+    contrastive loss needs two views of every frame).
+    """
     if pad_px == 0:
-        return images_u8
-    n, height, width, _ = images_u8.shape
-    rows, cols = random_crop_indices(n, height, width, pad_px, generator)
-    batch_idx = torch.arange(n)[:, None, None]
-    return images_u8[batch_idx, rows[:, :, None], cols[:, None, :]]  # (N, H, W, C)
+        return images if views == 1 else [images] * views
+    padded = pad_replicate(images, pad_px)
+    out = [crop_padded(padded, pad_px, *random_crop_offsets(images.shape[0], pad_px, generator)) for _ in range(views)]
+    return out[0] if views == 1 else out
 
 
 def preprocess_images(images_u8: torch.Tensor) -> torch.Tensor:
@@ -43,6 +70,40 @@ def preprocess_images(images_u8: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"images must be uint8 (N, H, W, 3), got dtype={images_u8.dtype} shape={tuple(images_u8.shape)}")
     # permute of an NHWC tensor is already channels_last; the float conversion preserves the strides.
     return images_u8.permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)
+
+
+class _ELUFunction(torch.autograd.Function):
+    """ELU (alpha = 1) as exp(min(x, 0)) - 1 + max(x, 0), with the backward computed from the output.
+
+    torch's ELU evaluates ``expm1``, which on this AVX2 CPU build is about 3x
+    slower than ``exp``; ELU was 12% of a cpu-preset update. Using ``exp`` and
+    subtracting 1 costs at most ~6e-8 absolute error near 0 (tested against
+    ``F.elu``). The gradient is 1 for x > 0 and exp(x) = out + 1 otherwise,
+    i.e. ``min(out, 0) + 1``, so only the output is saved (like an in-place ELU).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        out = x.clamp(max=0.0).exp_().sub_(1.0).add_(x.clamp(min=0.0))
+        ctx.save_for_backward(out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        (out,) = ctx.saved_tensors
+        return grad * out.clamp(max=0.0).add_(1.0)
+
+
+def elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU with alpha = 1 (DreamerV2's activation), the fast form of :class:`_ELUFunction`."""
+    return _ELUFunction.apply(x)
+
+
+class ELU(nn.Module):
+    """Module form of :func:`elu`."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return elu(x)
 
 
 class ConvEncoder(nn.Module):
@@ -58,7 +119,7 @@ class ConvEncoder(nn.Module):
         in_ch = 3
         for i, k in enumerate(kernels):
             out_ch = depth * 2**i
-            layers += [nn.Conv2d(in_ch, out_ch, k, stride=2), nn.ELU(inplace=True)]
+            layers += [nn.Conv2d(in_ch, out_ch, k, stride=2), ELU()]
             in_ch = out_ch
         self.net = nn.Sequential(*layers)
         with torch.no_grad():
@@ -85,7 +146,7 @@ class ConvDecoder(nn.Module):
             out_ch = 3 if last else depth * 2 ** (len(kernels) - i - 2)
             layers.append(nn.ConvTranspose2d(in_ch, out_ch, k, stride=2))
             if not last:
-                layers.append(nn.ELU(inplace=True))
+                layers.append(ELU())
             in_ch = out_ch
         self.net = nn.Sequential(*layers)
         with torch.no_grad():
@@ -103,13 +164,12 @@ class ConvDecoder(nn.Module):
 def mlp(in_dim: int, out_dim: int, units: int, layers: int) -> nn.Sequential:
     """``layers`` hidden Linear + ELU layers of width ``units``, then a Linear to ``out_dim``.
 
-    The ELUs work in place (their backward uses their output, and a Linear's
-    backward does not need its own output), which saves one activation copy per layer.
+    The ELUs save only their output for backward (see :func:`elu`).
     """
     modules: list[nn.Module] = []
     dim = in_dim
     for _ in range(layers):
-        modules += [nn.Linear(dim, units), nn.ELU(inplace=True)]
+        modules += [nn.Linear(dim, units), ELU()]
         dim = units
     modules.append(nn.Linear(dim, out_dim))
     return nn.Sequential(*modules)

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .nets import check_shape
+from .nets import check_shape, elu
 
 
 @dataclass
@@ -54,15 +54,21 @@ def sample_straight_through(logits: torch.Tensor, unimix: float = 0.0, generator
     ``onehot + probs - sg(probs)`` with shape (..., G, C) (value one-hot,
     gradient of the probabilities), and the logits are those actually sampled
     from (after the optional uniform mix ``probs = (1 - u) softmax + u / C``).
-    Sampling is Gumbel-max.
+
+    Sampling is by inverting the CDF with one uniform per categorical: class k
+    is drawn when cdf_{k-1} <= u < cdf_k (u in [0, 1) scaled by cdf_C), i.e. k = #{c : cdf_c <= u}. That needs
+    C times fewer random numbers than Gumbel-max and no logarithms (the
+    sampler was ~5% of an update); a zero-probability class is never drawn.
     """
     probs = logits.softmax(-1)
     if unimix > 0.0:
         probs = (1.0 - unimix) * probs + unimix / logits.shape[-1]
         logits = probs.log()
-    uniform = torch.rand(logits.shape, generator=generator, dtype=logits.dtype).clamp_(1e-20, 1.0)
-    index = (logits.detach() - (-uniform.log()).log()).argmax(-1, keepdim=True)
-    onehot = torch.zeros_like(probs).scatter_(-1, index, 1.0)
+    with torch.no_grad():
+        cdf = probs.cumsum(-1)
+        uniform = torch.rand(probs.shape[:-1] + (1,), generator=generator, dtype=probs.dtype)
+        index = (cdf <= uniform * cdf[..., -1:]).sum(-1, keepdim=True).clamp_(max=probs.shape[-1] - 1)
+        onehot = torch.zeros_like(probs).scatter_(-1, index, 1.0)
     return onehot + probs - probs.detach(), logits
 
 
@@ -115,21 +121,21 @@ class RSSM(nn.Module):
 
     def deterministic_step(self, deter: torch.Tensor, stoch: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Eq. (1a): h_t = f(h_{t-1}, a_{t-1}, z_{t-1}), a GRU. Shapes (B, D), (B, G*C), (B, A) -> (B, D)."""
-        x = F.elu(self.in_stoch(stoch) + self.in_action(action))
+        x = elu(self.in_stoch(stoch) + self.in_action(action))
         h_part = F.linear(deter, self.h_proj.weight[: 3 * self.deter_dim])
         return self._gru(self.gru_x(x), h_part, deter)
 
     # ----- eq. (1b) -------------------------------------------------------------------------------------------
     def prior_logits(self, deter: torch.Tensor) -> torch.Tensor:
         """Eq. (1b): logits of the prior p(z~_t | h_t). (..., D) -> (..., G, C)."""
-        x = F.elu(self.prior_hidden(deter))
+        x = elu(self.prior_hidden(deter))
         return self.prior_out(x).unflatten(-1, (self.groups, self.classes))
 
     # ----- eq. (1c) -------------------------------------------------------------------------------------------
     def posterior_logits(self, deter: torch.Tensor, embed: torch.Tensor) -> torch.Tensor:
         """Eq. (1c): logits of the posterior q(z_t | h_t, o_t), o_t seen through its embedding. -> (..., G, C)."""
         h_part = F.linear(deter, self.h_proj.weight[3 * self.deter_dim:])
-        x = F.elu(h_part + self.post_embed(embed))
+        x = elu(h_part + self.post_embed(embed))
         return self.post_out(x).unflatten(-1, (self.groups, self.classes))
 
     # ----- single steps ---------------------------------------------------------------------------------------
@@ -177,10 +183,10 @@ class RSSM(nn.Module):
             k = keep[:, t, None]
             # A reset (is_first) zeroes h_{t-1}, its projection (no bias) and z_{t-1}.
             deter, stoch, h_all = deter * k, stoch * k, h_all * k
-            x = F.elu(self.in_stoch(stoch) + act_proj[:, t])
+            x = elu(self.in_stoch(stoch) + act_proj[:, t])
             deter = self._gru(self.gru_x(x), h_all[:, : 3 * D], deter)
             h_all = F.linear(deter, self.h_proj.weight)
-            logits = self.post_out(F.elu(h_all[:, 3 * D:] + emb_proj[:, t])).unflatten(-1, (self.groups, self.classes))
+            logits = self.post_out(elu(h_all[:, 3 * D:] + emb_proj[:, t])).unflatten(-1, (self.groups, self.classes))
             sample, logits = sample_straight_through(logits, self.unimix)
             stoch = sample.flatten(-2)
             deters.append(deter)
