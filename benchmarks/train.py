@@ -163,7 +163,7 @@ class Straightforward:
         key_all = torch.stack(keys, 1).flatten(0, 1)
         rep, _ = losses.contrastive_loss(wm.embed_proj(embed_all), wm.latent_proj(feat_all), key_all,
                                          wm.w_embed, wm.w_latent)
-        loss = losses.elbo_loss(kl_term, rep, reward_logp, cfg.kl_scale, cont_logp)
+        loss = losses.elbo_loss(kl_term, rep, reward_logp, cfg.kl_scale, cont_logp, cfg.reward_loss_scale)
         return loss, RSSMState(torch.stack(deters, 1), torch.stack(stochs, 1))
 
     def update_world_model(self, batch: dict[str, torch.Tensor]) -> RSSMState:
@@ -288,6 +288,9 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3) ->
     print_row(total)
     print(f"  {preset}: loss check fast {loss_fast:.6f} vs straightforward {loss_naive:.6f} "
           f"(|diff| {abs(loss_fast - loss_naive):.2e})")
+    print(f"  {preset}: targets: 1.5x floor = {1.5 * total['floor_s']:.3f} s; 2x the straightforward = "
+          f"{total['naive_s'] / 2:.3f} s = {total['naive_s'] / 2 / total['floor_s']:.2f}x the floor "
+          f"(the straightforward version itself runs at {total['naive_s'] / total['floor_s']:.2f}x the floor)")
     return rows
 
 

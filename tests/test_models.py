@@ -185,6 +185,16 @@ def test_straight_through_sampler_draws_with_the_categorical_probabilities():
 
 # ----- equations against hand computations ---------------------------------------------------------------------------
 
+def test_elbo_loss_matches_hand_computation():
+    kl, rep = torch.tensor(2.0), torch.tensor(3.0)
+    reward_logp = torch.tensor([[-1.0, -3.0]])
+    cont_logp = torch.tensor([[-0.5, -1.5]])
+    # beta * KL - J^CO - J^R (means over the (B, T) steps), - log p(c)
+    assert float(losses.elbo_loss(kl, rep, reward_logp, 0.5)) == pytest.approx(0.5 * 2 + 3 + 2)
+    assert float(losses.elbo_loss(kl, rep, reward_logp, 1.0, cont_logp)) == pytest.approx(2 + 3 + 2 + 1)
+    assert float(losses.elbo_loss(kl, rep, reward_logp, 1.0, None, reward_scale=10.0)) == pytest.approx(2 + 3 + 20)
+
+
 def test_categorical_kl_matches_hand_computation():
     post = torch.tensor([[[1.0, 0.0, -1.0], [0.5, 0.5, 0.0]]])  # (1, G=2, C=3)
     prior = torch.tensor([[[0.0, 0.0, 0.0], [2.0, -1.0, 0.0]]])
@@ -564,6 +574,17 @@ def test_config_validation_names_the_field():
         get_preset("huge")
     cfg = get_preset("cpu")
     assert config_mod.Config.from_dict(cfg.to_dict()) == cfg
+    tuned = config_mod.apply_overrides(cfg, ["world_model.reward_loss_scale=10", "loop.max_episode_steps=50",
+                                             "behavior.actor_grad=reinforce", "world_model.predict_continue=false"])
+    assert (tuned.world_model.reward_loss_scale, tuned.loop.max_episode_steps, tuned.behavior.actor_grad,
+            tuned.world_model.predict_continue) == (10.0, 50, "reinforce", False)
+    assert cfg.world_model.reward_loss_scale == 1.0  # the input config is not changed
+    for bad, message in (("world_model.reward_loss_scale=abc", "expected a float"), ("foo.x=1", "unknown section"),
+                         ("loop.nope=2", "no field 'nope'"), ("loop", "section.field=value"),
+                         ("loop.batch_size=-1", "batch_size must be > 0"),
+                         ("behavior.actor_grad=sideways", "actor_grad")):
+        with pytest.raises(ValueError, match=message):
+            config_mod.apply_overrides(cfg, [bad])
     bad = cfg.to_dict()
     bad["loop"]["batchsize"] = 3
     with pytest.raises(ValueError, match="batchsize"):

@@ -63,6 +63,14 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
     assert summary2["counters"]["train_episodes"] == 3
     assert summary2["counters"]["updates"] == counters["updates"] + 2
     assert summary2["counters"]["env_steps"] > counters["env_steps"]
+    if agent == "daydreaming":
+        # --set overrides land in config.json; resuming with a different value is refused, naming the field.
+        run_set = tmp_path / "with_set"
+        run_train(smoke_args(run_set, agent, train_episodes=0, set=("world_model.reward_loss_scale=10",)))
+        saved = json.loads((run_set / "config.json").read_text())
+        assert saved["config"]["world_model"]["reward_loss_scale"] == 10.0
+        with pytest.raises(ValueError, match="world_model.reward_loss_scale=10.0"):
+            run_train(smoke_args(run_set, agent, train_episodes=0, set=("world_model.reward_loss_scale=3",)))
 
 
 def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):

@@ -98,6 +98,8 @@ class WorldModelConfig:
     """Add a Bernoulli continue head for 1 - is_terminal (not in the paper; the envs terminate when out of area)."""
     image_loss_scale: float = 1.0
     """DreamerV2 only: weight of the image reconstruction log-likelihood."""
+    reward_loss_scale: float = 1.0
+    """Weight of the reward log-likelihood J^R in eq. (6) (1 is the paper's ELBO; DreamerV2's ``loss_scales.reward``)."""
     lr: float = 1e-4
     """Adam learning rate of the world model."""
     adam_eps: float = 1e-5
@@ -108,7 +110,8 @@ class WorldModelConfig:
     def __post_init__(self) -> None:
         _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",
                   "contrast_dim", "lr", "adam_eps", "grad_clip_norm")
-        _non_negative(self, "mlp_layers", "crop_pad_px", "kl_scale", "kl_free_nats", "image_loss_scale")
+        _non_negative(self, "mlp_layers", "crop_pad_px", "kl_scale", "kl_free_nats", "image_loss_scale",
+                      "reward_loss_scale")
         _unit_interval(self, "unimix", "momentum_tau", "kl_balance")
         if self.stoch_classes < 2:
             raise ValueError(f"WorldModelConfig.stoch_classes must be >= 2, got {self.stoch_classes=}")
@@ -266,6 +269,51 @@ class Config:
             else:
                 raise ValueError(f"config has unknown field {key!r}")
         return cls(**parts)
+
+
+def _parse_value(text: str, current: Any, name: str) -> Any:
+    """``text`` as the type of the field's current value (bool, int, float, str; None only for optional fields)."""
+    if text.lower() in ("none", "null"):
+        return None
+    try:
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError
+            return text.lower() in ("true", "1")
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if current is None:
+            for cast in (int, float):
+                try:
+                    return cast(text)
+                except ValueError:
+                    pass
+        return text
+    except ValueError:
+        raise ValueError(f"config override {name}={text!r}: expected a {type(current).__name__}") from None
+
+
+def apply_overrides(cfg: Config, overrides: tuple[str, ...] | list[str]) -> Config:
+    """A new config with ``section.field=value`` overrides, e.g. ``world_model.reward_loss_scale=10``.
+
+    Unknown sections or fields and values of the wrong type raise ``ValueError``
+    naming them; the result is validated like any config.
+    """
+    data = cfg.to_dict()
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot:
+            raise ValueError(f"config override {item!r}: expected section.field=value, e.g. loop.batch_size=8")
+        if section not in data or not isinstance(data[section], dict):
+            sections = [k for k, v in data.items() if isinstance(v, dict)]
+            raise ValueError(f"config override {item!r}: unknown section {section!r} (one of {sections})")
+        if name not in data[section]:
+            raise ValueError(f"config override {item!r}: {section} has no field {name!r}")
+        data[section][name] = _parse_value(text.strip(), data[section][name], key)
+    return Config.from_dict(data)
 
 
 def paper() -> Config:

@@ -98,15 +98,17 @@ def reward_log_prob(reward_mean: torch.Tensor, reward: torch.Tensor) -> torch.Te
 
 
 def elbo_loss(kl_term: torch.Tensor, representation_loss: torch.Tensor, reward_logp: torch.Tensor,
-              kl_scale: float, continue_logp: torch.Tensor | None = None) -> torch.Tensor:
+              kl_scale: float, continue_logp: torch.Tensor | None = None, reward_scale: float = 1.0) -> torch.Tensor:
     """Eq. (6): -J^ELBO = sum_i (beta * KL_i - J^CO_i - J^R_i), averaged over the (B, T) steps.
+
+    ``reward_scale`` weights J^R (1 is eq. (6) as written).
 
     ``kl_term`` is the (balanced) KL loss of eq. (2); ``representation_loss`` is
     -J^CO of eq. (3) for DayDreaming, or the image negative log-likelihood for
     the DreamerV2 baseline; ``reward_logp`` (B, T) is eq. (5); the optional
     ``continue_logp`` (B, T) adds log p(c_t | s_t) of the continue head.
     """
-    loss = kl_scale * kl_term + representation_loss - reward_logp.mean()
+    loss = kl_scale * kl_term + representation_loss - reward_scale * reward_logp.mean()
     if continue_logp is not None:
         loss = loss - continue_logp.mean()
     return loss

@@ -29,7 +29,7 @@ import torch
 from .agent_base import Agent
 from .agents import make_agent
 from .checkpoint import REPLAY_DIR, atomic_write_text, find_checkpoint, load_checkpoint, save_checkpoint
-from .config import AgentName, Config, PresetName, get_preset
+from .config import AgentName, Config, PresetName, apply_overrides, get_preset
 from .logger import MetricsLogger, make_progress
 from .replay import Replay
 from .rollout import EpisodeStats, episode_seed, random_policy, run_episode
@@ -64,6 +64,8 @@ class TrainArgs:
     """Override of the preset's / env's episode length."""
     train_episodes: int | None = None
     """Override of the preset's number of training episodes (also when resuming)."""
+    set: tuple[str, ...] = ()
+    """Config overrides section.field=value, e.g. world_model.reward_loss_scale=10 (a resumed run must match)."""
     num_threads: int | None = None
     """torch intra-op threads (None: torch's default)."""
     progress: bool = True
@@ -76,6 +78,7 @@ class TrainArgs:
             raise ValueError(f"TrainArgs.train_episodes must be >= 0, got {self.train_episodes=}")
         self.run_dir = Path(self.run_dir)
         self.freeze = tuple(self.freeze)
+        self.set = tuple(self.set)
 
 
 def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] | None = None,
@@ -337,8 +340,14 @@ def resolve_config(args: TrainArgs) -> Config:
     saved = Path(args.run_dir) / "config.json"
     if saved.exists() and find_checkpoint(args.run_dir) is not None:
         cfg = Config.from_dict(json.loads(saved.read_text())["config"])
+        wanted = apply_overrides(cfg, args.set).to_dict()
+        for item in args.set:
+            section, _, name = item.partition("=")[0].strip().partition(".")
+            if wanted[section][name] != cfg.to_dict()[section][name]:
+                raise ValueError(f"--set {item}: {saved} resumes with {section}.{name}="
+                                 f"{cfg.to_dict()[section][name]!r}; start a new run dir to change it")
     else:
-        cfg = get_preset(args.preset)
+        cfg = apply_overrides(get_preset(args.preset), args.set)
         if args.max_episode_steps is not None:
             cfg.loop.max_episode_steps = args.max_episode_steps
     if args.train_episodes is not None:

@@ -144,7 +144,8 @@ class WorldModel(nn.Module):
             image_nll = -losses.gaussian_log_prob(recon, target).sum((1, 2, 3)).mean()
             rep_loss = self.cfg.image_loss_scale * image_nll
             metrics["wm/image_nll"] = image_nll.detach()
-        loss = losses.elbo_loss(kl_term, rep_loss, reward_logp, self.cfg.kl_scale, cont_logp)
+        loss = losses.elbo_loss(kl_term, rep_loss, reward_logp, self.cfg.kl_scale, cont_logp,
+                                self.cfg.reward_loss_scale)
         metrics["wm/kl"] = kl_value
         metrics["wm/reward_nll"] = -reward_logp.mean().detach()
         metrics["wm/reward_mse"] = ((reward_mean - batch["reward"]) ** 2).mean().detach()
