@@ -368,6 +368,31 @@ def test_momentum_encoder_follows_the_online_encoder_by_ema():
         torch.testing.assert_close(p_m, (1 - tau) * p_old + tau * p_online)
 
 
+@pytest.mark.parametrize("augment_online", [False, True])
+def test_augment_online_false_filters_the_uncropped_images(augment_online):
+    """augment_online=False: the RSSM posterior is exactly the filter of the uncropped embeddings (only the momentum
+    view is cropped); with True the online view is cropped and the posterior differs."""
+    from simreal.models.nets import preprocess_images
+
+    cfg = get_preset("smoke")
+    cfg.world_model.augment_online = augment_online
+    cfg.world_model.crop_pad_px = 6
+    torch.manual_seed(0)
+    wm = make_agent("daydreaming", cfg, action_dim=3).world_model
+    batch = seq_batch()
+    B, T = batch["action"].shape[:2]
+    with torch.no_grad():
+        torch.manual_seed(1)
+        _, post, _ = wm.loss(batch)
+        torch.manual_seed(1)
+        flat = batch["image"].flatten(0, 1)
+        random_crop(flat, cfg.world_model.crop_pad_px)  # the momentum view's draw comes first in loss()
+        embed = wm.encoder(preprocess_images(flat)).unflatten(0, (B, T))
+        expected, _, _ = wm.rssm.observe(embed, batch["action"], batch["is_first"])
+    same = torch.allclose(post.deter, expected.deter) and torch.equal(post.stoch, expected.stoch)
+    assert same == (not augment_online)
+
+
 @pytest.mark.parametrize("name", AGENTS)
 def test_frozen_parts_do_not_change(name):
     torch.manual_seed(0)

@@ -88,6 +88,10 @@ class WorldModelConfig:
     """EMA rate of the momentum encoder per update: theta_m <- (1 - tau) theta_m + tau theta (CURL uses 0.05)."""
     crop_pad_px: int = 4
     """Random crop: the image is padded by this many pixels (edge replicate) and cropped back; 0 disables it."""
+    augment_online: bool = True
+    """True: the online encoder's view is randomly cropped too (both views of eq. (3) cropped, CURL style). False:
+    the online encoder, and so the RSSM and reward head, see the uncropped image the agent acts on, and only the
+    momentum encoder's view is cropped; the shift invariance then does not blur absolute positions."""
     kl_scale: float = 1.0
     """beta in eq. (6)."""
     kl_balance: float = 0.8

@@ -112,7 +112,11 @@ class WorldModel(nn.Module):
         flat_u8 = images.flatten(0, 1)  # (B*T, H, W, 3)
         metrics: dict[str, torch.Tensor] = {}
         if self.representation == "contrastive":
-            view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, self.cfg.crop_pad_px, views=2))
+            if self.cfg.augment_online:
+                view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, self.cfg.crop_pad_px, views=2))
+            else:
+                view_online = preprocess_images(flat_u8)
+                view_momentum = preprocess_images(random_crop(flat_u8, self.cfg.crop_pad_px))
             embed_flat = self.encoder(view_online)  # (B*T, E), encoder batched over B*T
         else:
             embed_flat = self.encoder(preprocess_images(flat_u8))
