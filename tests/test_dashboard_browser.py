@@ -121,19 +121,24 @@ def click_slider(page, fraction: float) -> None:
     page.mouse.click(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
 
 
-def camera_image(page) -> tuple[str, int, int]:
-    """``(src, byte length, FNV-1a hash)`` of the camera image the page shows."""
-    return tuple(
-        page.evaluate(
-            """async () => {
-                const img = [...document.querySelectorAll('img')].find(i => i.src.startsWith('blob:'));
-                const bytes = new Uint8Array(await (await fetch(img.src)).arrayBuffer());
-                let h = 2166136261;
-                for (const b of bytes) { h ^= b; h = Math.imul(h, 16777619) >>> 0; }
-                return [img.src, bytes.length, h];
-            }"""
-        )
+def camera_image(page) -> tuple[str, int, int] | None:
+    """``(src, byte length, FNV-1a hash)`` of the camera image the page shows, or None while the page is swapping it.
+
+    viser revokes an image's blob URL when a new frame replaces it, so a fetch can race the swap and fail; that
+    reads as "not yet" (None) and callers poll with ``wait_until``.
+    """
+    value = page.evaluate(
+        """async () => {
+            const img = [...document.querySelectorAll('img')].find(i => i.src.startsWith('blob:'));
+            if (!img) return null;
+            let bytes;
+            try { bytes = new Uint8Array(await (await fetch(img.src)).arrayBuffer()); } catch (e) { return null; }
+            let h = 2166136261;
+            for (const b of bytes) { h ^= b; h = Math.imul(h, 16777619) >>> 0; }
+            return [img.src, bytes.length, h];
+        }"""
     )
+    return None if value is None else tuple(value)
 
 
 def page_node_wxyz(page, name: str) -> list[float]:
@@ -181,7 +186,8 @@ def test_pick_scrub_play_and_pair_in_chromium(served, tab, artifacts_dir, caplog
     # Pick an episode through the page.
     pick(page, "episode", "#2 ")
     wait_until(lambda: s.view is not None and s.view.episode_index == 2, "episode #2")
-    img0, cfg0, poses0 = camera_image(page), s.scene.robot_cfg.copy(), s.scene.robot_node_poses()
+    img0 = wait_until(lambda: camera_image(page), "the camera image in the page")
+    cfg0, poses0 = s.scene.robot_cfg.copy(), s.scene.robot_node_poses()
     wxyz0 = page_node_wxyz(page, ARM_NODE)
     assert len(wxyz0) == 4
 
@@ -198,7 +204,8 @@ def test_pick_scrub_play_and_pair_in_chromium(served, tab, artifacts_dir, caplog
     assert ARM_NODE in moved
     assert s.panels.plots.marker_frames() == [t] * 4
     # Page side: new image bytes, the arm node re-posed in three.js, slider and plot markers at t.
-    img1 = wait_until(lambda: (lambda im: im if im[0] != img0[0] else None)(camera_image(page)), "a new camera image in the page")
+    img1 = wait_until(lambda: (lambda im: im if im and im[0] != img0[0] else None)(camera_image(page)),
+                      "a new camera image in the page")
     assert img1[2] != img0[2]
     wait_until(lambda: not np.allclose(page_node_wxyz(page, ARM_NODE), wxyz0, atol=1e-6), "the arm to move in the page")
     assert page.get_by_role("slider").get_attribute("aria-valuenow") == str(t)
