@@ -287,9 +287,30 @@ def test_egl_failure_is_one_clear_runtime_error():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith(("MSG:", "NOERROR"))), out.stdout + out.stderr)
     if line == "NOERROR":
-        pytest.skip("this EGL setup ignores __EGL_VENDOR_LIBRARY_FILENAMES; the message is checked below")
+        pytest.skip("this machine's EGL loader ignores __EGL_VENDOR_LIBRARY_FILENAMES, so a real EGL failure cannot be "
+                    "provoked here; test_simulated_gl_failure_is_one_clear_runtime_error covers the same path")
     assert line.startswith("MSG:"), line
     assert "libegl1" in line and "libgl1-mesa-dri" in line and "\n" not in line
+
+
+def test_simulated_gl_failure_is_one_clear_runtime_error(monkeypatch):
+    """Any GL backend failure inside connect() becomes one RuntimeError with the install hint; nothing stays open.
+
+    Runs everywhere (the subprocess test above needs an EGL loader that honours the vendor override)."""
+    from simreal.real_bridge import _mj_render
+
+    class FailingContext:
+        def __init__(self, width, height):
+            raise ImportError("Cannot initialize a EGL device display.\nsecond line")
+
+    monkeypatch.setattr(_mj_render, "_gl_context_class", lambda: FailingContext)
+    bridge = MujocoBridge(tasks.REACH, gap="none")
+    with pytest.raises(RuntimeError) as info:
+        bridge.connect()
+    message = str(info.value)
+    assert "libegl1" in message and "libgl1-mesa-dri" in message and "Cannot initialize a EGL device display" in message
+    assert "\n" not in message and "second line" not in message
+    assert not bridge.is_connected
 
 
 def test_importing_mujoco_first_still_renders_headless():

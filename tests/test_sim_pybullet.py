@@ -290,7 +290,7 @@ def test_egl_renderer_when_available():
     try:
         bridge.connect()
     except RuntimeError as e:
-        pytest.skip(f"no EGL here: {e}")
+        pytest.skip(f"PyBullet's EGL plugin cannot start on this machine (renderer='auto' falls back to TinyRenderer; the failure message is tested above): {e}")
     with bridge:
         bridge.reset_scene(_state(tasks.POSITION, 0))
         img = bridge.get_observation()[OBS_IMAGE]

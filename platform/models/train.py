@@ -340,12 +340,12 @@ def resolve_config(args: TrainArgs) -> Config:
     saved = Path(args.run_dir) / "config.json"
     if saved.exists() and find_checkpoint(args.run_dir) is not None:
         cfg = Config.from_dict(json.loads(saved.read_text())["config"])
-        wanted = apply_overrides(cfg, args.set).to_dict()
+        have, wanted = cfg.to_dict(), apply_overrides(cfg, args.set).to_dict()
         for item in args.set:
             section, _, name = item.partition("=")[0].strip().partition(".")
-            if wanted[section][name] != cfg.to_dict()[section][name]:
+            if wanted[section][name] != have[section][name]:
                 raise ValueError(f"--set {item}: {saved} resumes with {section}.{name}="
-                                 f"{cfg.to_dict()[section][name]!r}; start a new run dir to change it")
+                                 f"{have[section][name]!r}; start a new run dir to change it")
     else:
         cfg = apply_overrides(get_preset(args.preset), args.set)
         if args.max_episode_steps is not None:
