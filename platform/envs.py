@@ -96,7 +96,7 @@ class PandaTaskEnv(gym.Env):
         self.world = world
         self.render_mode = render_mode
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
-        self.camera = dataclasses.replace(scene.DEFAULT_CAMERA, width_px=int(image_size), height_px=int(image_size))
+        self.camera = dataclasses.replace(self.task.camera, width_px=int(image_size), height_px=int(image_size))
         self.kin = panda_kinematics()
         self.bounds = workspace_bounds(self.task)
         inner = bridge if bridge is not None else make_bridge(world, self.task, self.camera, gap, gap_seed, real_time)

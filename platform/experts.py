@@ -45,8 +45,9 @@ class PushExpert:
     last estimate is kept.
     """
 
-    def __init__(self, task: TaskSpec, camera: scene.CameraSpec = scene.DEFAULT_CAMERA,
+    def __init__(self, task: TaskSpec, camera: scene.CameraSpec | None = None,
                  standoff_m: float = 0.06, gain: float = 0.6) -> None:
+        camera = task.camera if camera is None else camera
         self.task, self.camera, self.standoff_m, self.gain = task, camera, standoff_m, gain
         self.goal_xy: np.ndarray | None = None
         self.cube_xy: np.ndarray | None = None
@@ -172,7 +173,7 @@ def _green_centroid_px(image: np.ndarray) -> np.ndarray | None:
     return np.array([m["m10"] / m["m00"] + 0.5, m["m01"] / m["m00"] + 0.5])
 
 
-def make_expert(task: str | TaskSpec, camera: scene.CameraSpec = scene.DEFAULT_CAMERA):
+def make_expert(task: str | TaskSpec, camera: scene.CameraSpec | None = None):
     """The scripted expert of ``task``: call ``reset(obs, info)`` each episode, then ``expert(obs) -> action``."""
     spec = get_task(task) if isinstance(task, str) else task
     if spec.name == "push":

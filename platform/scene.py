@@ -142,3 +142,16 @@ class CameraSpec:
 
 
 DEFAULT_CAMERA = CameraSpec()
+"""The camera of the planar tasks (position, push): in front of the robot, looking down at the table.
+The 0.26 x 0.26 m area spans about 34 x 27 px of the 64 x 64 image."""
+
+REACH_CAMERA = CameraSpec(eye_pos_m=(1.10, 0.50, 0.50), target_pos_m=(0.48, 0.0, 0.22), fovy_deg=42.0)
+"""The reach camera: in front of the robot and to its +y side, at about the height of the 3-D motion area.
+
+Reach has no visual goal, so the agent reads the end effector's absolute position from the image. Seen
+from the front (``DEFAULT_CAMERA``), a hand at the reach height sits at the image's top edge on a uniform
+table and ±y is a near mirror image; from this oblique view the whole area, hand included, lies within
+u 10-50, v 13-50 px, the robot's base column stays in view as a landmark, and +y (toward the camera) is
+not a mirror of -y. The paper only asks for "a fixed RGB camera whose view can cover the motion area"
+(Fig. 2), and its three scenes are framed separately.
+"""

@@ -84,6 +84,8 @@ class TaskSpec:
     goal_radius_m: float = REWARD_THRESHOLD_M
     """Success radius: EE-goal distance (reach, position) or cube-goal distance (push)."""
     max_episode_steps: int = MAX_EPISODE_STEPS
+    camera: scene.CameraSpec = scene.DEFAULT_CAMERA
+    """The task's fixed camera (both worlds render it; reality adds the gap's pose offset)."""
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.area_lo_m), np.asarray(self.area_hi_m)
@@ -157,7 +159,7 @@ class TaskSpec:
         ee_pos_m: np.ndarray,
         goal_pos_m: np.ndarray,
         image: np.ndarray | None = None,
-        camera: scene.CameraSpec = scene.DEFAULT_CAMERA,
+        camera: scene.CameraSpec | None = None,
     ) -> float:
         """Reward of a step inside the area (eq. (11)).
 
@@ -173,6 +175,7 @@ class TaskSpec:
         centroid = cube_centroid_px(image)
         if centroid is None:
             return 0.0
+        camera = self.camera if camera is None else camera
         goal_px, diag_px, thr_px = self.push_pixel_geometry(goal_pos_m, camera, image.shape[1], image.shape[0])
         d_px = float(np.linalg.norm(centroid - goal_px))
         return float(eq11_reward(d_px, diag_px, thr_px))
@@ -239,6 +242,7 @@ REACH = TaskSpec(
     area_hi_m=(0.63, 0.13, 0.27),  # 0.26 x 0.26 x 0.14 m
     planar=False,
     goal_pos_m=(0.54, 0.04, 0.18),
+    camera=scene.REACH_CAMERA,
 )
 
 POSITION = TaskSpec(

@@ -164,3 +164,63 @@ def test_gym_make_accepts_gap_kwarg():
         assert obs[C.OBS_IMAGE].shape == (64, 64, 3)
     finally:
         env.close()
+
+
+# -- the task cameras ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task", ["reach", "position", "push"])
+def test_each_task_camera_covers_its_motion_area_with_room_for_the_crop(task):
+    """Every corner of the motion area projects inside the image, at least the contrastive crop's 4 px from the edge."""
+    from simreal.tasks import get_task
+
+    spec = get_task(task)
+    lo, hi = np.asarray(spec.area_lo_m), np.asarray(spec.area_hi_m)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    uv = spec.camera.project(corners)
+    assert uv.min() >= 4.0 and uv.max() <= 60.0, f"{task}: area corners at {np.round(uv, 1).tolist()} px"
+
+
+@pytest.mark.parametrize("world", C.WORLDS)
+def test_reach_is_rendered_from_the_reach_camera(world):
+    env = PandaTaskEnv("reach", world, gap="none" if world == C.WORLD_REAL else None)
+    try:
+        from simreal import scene
+
+        assert env.camera == scene.REACH_CAMERA != scene.DEFAULT_CAMERA
+        assert env.bridge.bridge.camera == env.camera
+    finally:
+        env.close()
+
+
+def _images_at_goal_and_its_y_mirror(camera):
+    from simreal import tasks
+    from simreal.envs import make_bridge
+
+    bridge = make_bridge(C.WORLD_SIM, tasks.REACH, camera)
+    images = []
+    with bridge:
+        for y in (1.0, -1.0):
+            goal = np.array(tasks.REACH.goal_pos_m) * np.array([1.0, y, 1.0])
+            bridge.reset_scene(tasks.InitialState(ee_pos_m=goal, goal_pos_m=goal, cube_pos_m=None))
+            images.append(bridge.get_observation()[C.OBS_IMAGE].astype(float))
+    return images
+
+
+def test_reach_camera_tells_the_goal_from_its_y_mirror():
+    """Reach has no visual goal: the EE's y must be readable, not lost in a left-right mirror of the arm.
+
+    Seen from the front (DEFAULT_CAMERA), the view with the EE at the goal is nearly the mirror image of the
+    view at the goal's y mirror; from the reach camera it is not.
+    """
+    from simreal import scene
+
+    def mirror_ratio(camera):
+        at_goal, at_mirror = _images_at_goal_and_its_y_mirror(camera)
+        plain = np.abs(at_goal - at_mirror).mean()
+        mirrored = np.abs(at_goal - at_mirror[:, ::-1]).mean()
+        assert plain > 3.0, "the two views barely differ: is the arm in view?"
+        return mirrored / plain
+
+    assert mirror_ratio(scene.DEFAULT_CAMERA) < 0.6  # the front view: a near mirror (the failure this guards)
+    assert mirror_ratio(scene.REACH_CAMERA) > 0.8

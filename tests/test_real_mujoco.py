@@ -72,7 +72,7 @@ def test_camera_pose_matches_camera_spec():
     """The MuJoCo camera sits at the eye and looks along CameraSpec's forward axis, +y = -down (gap none)."""
     bridge = MujocoBridge(tasks.REACH, gap="none")
     m, d = bridge.model, bridge.data
-    cam = scene.DEFAULT_CAMERA
+    cam = tasks.REACH.camera
     R = d.cam_xmat[bridge.layout.camera_id].reshape(3, 3)
     np.testing.assert_allclose(d.cam_xpos[bridge.layout.camera_id], cam.eye_pos_m, atol=1e-9)
     np.testing.assert_allclose(R, cam.oRcam() @ np.diag([1.0, -1.0, -1.0]), atol=1e-9)
@@ -143,7 +143,7 @@ def test_image_shows_cube_where_the_camera_projects_it(bridges, task, gap):
         assert img.std() > 10, "blank image"
         centroid = tasks.cube_centroid_px(img)
         assert centroid is not None, "cube not segmented"
-        expected = scene.DEFAULT_CAMERA.project(b.ground_truth()["cube_pos_true"])
+        expected = spec.camera.project(b.ground_truth()["cube_pos_true"])
         assert np.linalg.norm(centroid - expected) < 3.0, f"centroid {centroid} vs projection {expected}"
 
 

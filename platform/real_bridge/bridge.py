@@ -114,10 +114,11 @@ class ControlledPandaBridge(RobotBridge):
     def __init__(
         self,
         task: TaskSpec,
-        camera: scene.CameraSpec = scene.DEFAULT_CAMERA,
+        camera: scene.CameraSpec | None = None,
         real_time: bool = False,
         kin: PandaKinematics | None = None,
     ) -> None:
+        camera = task.camera if camera is None else camera  # None: the task's own camera
         if camera.width_px <= 0 or camera.height_px <= 0:
             raise ValueError(f"image size must be positive, got {camera.width_px}x{camera.height_px}")
         self.task = task

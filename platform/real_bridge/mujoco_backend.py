@@ -66,7 +66,7 @@ class MujocoBridge(ControlledPandaBridge):
     def __init__(
         self,
         task: TaskSpec,
-        camera: scene.CameraSpec = scene.DEFAULT_CAMERA,
+        camera: scene.CameraSpec | None = None,
         gap: str | GapSpec | None = "default",
         gap_seed: int = 0,
         real_time: bool = False,
@@ -83,7 +83,7 @@ class MujocoBridge(ControlledPandaBridge):
         self.gap_sample: GapSample = self.gap.sample(np.random.default_rng(self.gap_seed))
         self.timestep_s = float(timestep_s)
         self.substeps = int(round(substeps))
-        self.model, self.layout = _mjcf_build.build_reality_model(task, camera, self.gap_sample, self.timestep_s)
+        self.model, self.layout = _mjcf_build.build_reality_model(task, self.camera, self.gap_sample, self.timestep_s)
         self.data = mujoco.MjData(self.model)
         self._lock = threading.RLock()
         """Guards ``self.data``: the real-time physics thread and the caller both touch it."""

@@ -89,7 +89,7 @@ class PyBulletBridge(ControlledPandaBridge):
     def __init__(
         self,
         task: TaskSpec,
-        camera: scene.CameraSpec = scene.DEFAULT_CAMERA,
+        camera: scene.CameraSpec | None = None,
         real_time: bool = False,
         renderer: RendererName = "auto",
         kin: PandaKinematics | None = None,
