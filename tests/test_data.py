@@ -247,6 +247,7 @@ def test_gap_accepts_numpy_scalars_and_tuples_and_refuses_nan():
         (dict(meta=make_meta(gap={**GAP, "scale": 0.3})), "gap['scale'] differs: dataset has 0.30000000000000004, writer has 0.3"),
         (dict(meta=make_meta(gap={**GAP, "camera": {**GAP["camera"], "fov_offset_deg": 0.0}})), "gap['camera']['fov_offset_deg'] differs"),
         (dict(meta=make_meta(gap={k: v for k, v in GAP.items() if k != "tiny"})), "gap['tiny'] differs: dataset has 5e-324, writer has '<absent>'"),
+        (dict(meta=make_meta(camera={"fovy_deg": 42.0})), "camera['fovy_deg'] differs: dataset has '<absent>', writer has 42.0"),
         (dict(fps=20), "fps differs: dataset has 10, writer has 20"),
         (dict(action_dim=2), "action_dim differs: dataset has 3, writer has 2"),
         (dict(image_shape=(32, 32, 3)), "image_shape differs: dataset has (64, 64, 3), writer has (32, 32, 3)"),

@@ -148,6 +148,9 @@ def test_evaluate_prints_the_paper_table_and_records_a_dataset(tmp_path, capsys)
 
     dataset = EpisodeDataset.open(record)
     assert dataset.num_episodes == 2
+    from simreal import scene
+
+    assert dataset.meta.camera["eye_pos_m"] == list(scene.REACH_CAMERA.eye_pos_m)  # recorded from reach's camera
     lengths = [s["length_steps"] for s in summary["per_episode"]]
     assert dataset.num_frames == sum(lengths) + 2
 
@@ -168,3 +171,32 @@ def test_load_policy_acts_with_recurrent_state(tmp_path):
     assert policy._state is not None  # the RSSM state is carried to the next call
     policy(env.step(first)[0])
     env.close()
+
+
+def test_a_checkpoint_is_refused_where_the_env_renders_from_another_camera(tmp_path, monkeypatch):
+    """The agent sees only the image: evaluating, collecting or initialising on another nominal camera is an error."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    import simreal.envs  # noqa: F401
+    from simreal import scene, tasks
+    from simreal.data.collect import make_policy
+
+    run_dir = tmp_path / "run"
+    run_train(smoke_args(run_dir))
+    assert load_checkpoint(run_dir)["meta"]["camera"]["eye_pos_m"] == list(scene.REACH_CAMERA.eye_pos_m)
+    run_evaluate(EvalArgs(checkpoint=run_dir, episodes=1, max_episode_steps=3))  # same camera: accepted
+
+    monkeypatch.setitem(tasks.TASKS, "reach", dataclasses.replace(tasks.REACH, camera=scene.DEFAULT_CAMERA))
+    message = r"was trained on images from a camera with eye_pos_m=\[1.1, 0.5, 0.5\], but .* renders with eye_pos_m="
+    with pytest.raises(ValueError, match="checkpoint .*" + message):
+        run_evaluate(EvalArgs(checkpoint=run_dir, episodes=1, max_episode_steps=3))
+    with pytest.raises(ValueError, match="init checkpoint .*" + message):
+        run_train(smoke_args(tmp_path / "init", init=run_dir))
+    env = gym.make(ENV_ID).unwrapped
+    try:
+        with pytest.raises(ValueError, match=message):
+            make_policy(str(run_dir), env, checkpoint_loader=load_policy)
+    finally:
+        env.close()

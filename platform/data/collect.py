@@ -145,7 +145,11 @@ def make_policy(spec: str, env: Any, *, checkpoint_loader: CheckpointLoader | No
     if checkpoint_loader is None:
         raise ValueError(f"policy: {spec!r} is a checkpoint path, but no checkpoint loader was given "
                          "(`simreal collect` passes simreal.models.load_policy)")
-    return CheckpointPolicy(checkpoint_loader(path), path, env.action_space.shape[0])
+    loaded = checkpoint_loader(path)
+    check_env = getattr(loaded, "check_env", None)  # e.g. the camera it was trained on vs env's
+    if check_env is not None:
+        check_env(env, getattr(getattr(env, "spec", None), "id", None) or f"{env.task.name}-{env.world}")
+    return CheckpointPolicy(loaded, path, env.action_space.shape[0])
 
 
 # ---------------------------------------------------------------------------------------------------------- env ids
@@ -248,12 +252,13 @@ def dataset_meta_for(env: Any, env_id: str, policy: str, seeds: Mapping[str, Any
 
     Records the world, task, env id, the full GapSpec values of reality
     (``env.gap.to_dict()``; empty for sim), the run's seeds, the policy
-    description and free-form ``extra``.
+    description, the nominal camera and free-form ``extra``.
     """
     from simreal.data.meta import DatasetMeta
 
     gap = env.gap.to_dict() if getattr(env, "gap", None) is not None else {}
-    return DatasetMeta(world=env.world, task=env.task.name, env_id=env_id, gap=gap, seeds=dict(seeds),
+    camera = dataclasses.asdict(env.camera) if getattr(env, "camera", None) is not None else {}
+    return DatasetMeta(world=env.world, task=env.task.name, env_id=env_id, gap=gap, camera=camera, seeds=dict(seeds),
                        policy=policy, extra=dict(extra or {}))
 
 

@@ -99,8 +99,8 @@ def first_difference(old: Any, new: Any, path: str) -> tuple[str, Any, Any] | No
 class DatasetMeta:
     """What produced a dataset. Written once at creation, checked on every append.
 
-    Appending is refused when ``world``, ``task``, ``env_id`` or ``gap``
-    differ from the dataset's. ``policy`` and ``seeds`` may differ between
+    Appending is refused when ``world``, ``task``, ``env_id``, ``gap`` or
+    ``camera`` differ from the dataset's. ``policy`` and ``seeds`` may differ between
     writers; each episode row records its own policy and reset seed.
     """
 
@@ -112,6 +112,8 @@ class DatasetMeta:
     """Gymnasium id, e.g. ``"simreal/Reach-real-v0"``."""
     gap: Mapping[str, Any] = field(default_factory=dict)
     """The full GapSpec values as a plain dict (a dataclass is converted); empty for sim. Stored exactly."""
+    camera: Mapping[str, Any] = field(default_factory=dict)
+    """The nominal camera the frames were rendered from (``CameraSpec`` fields); empty where unknown."""
     seeds: Mapping[str, Any] = field(default_factory=dict)
     """Named seeds of the collection run, e.g. ``{"env": 0, "policy": 0}``. Per-episode reset seeds live in the episodes index."""
     policy: str = ""
@@ -130,7 +132,7 @@ class DatasetMeta:
                 raise ValueError(f"{name}: expected a non-empty string, got {value!r}")
         if not isinstance(self.policy, str):
             raise ValueError(f"policy: expected a string, got {self.policy!r}")
-        for name in ("gap", "seeds", "extra"):
+        for name in ("gap", "camera", "seeds", "extra"):
             plain = to_plain_json(getattr(self, name), name)
             if not isinstance(plain, dict):
                 raise ValueError(f"{name}: expected a dict, got {type(getattr(self, name)).__name__}")
@@ -144,6 +146,7 @@ class DatasetMeta:
             "task": self.task,
             "env_id": self.env_id,
             "gap": self.gap,
+            "camera": self.camera,
             "seeds": self.seeds,
             "policy": self.policy,
             "simreal_version": self.simreal_version,
@@ -158,6 +161,7 @@ class DatasetMeta:
             task=block["task"],
             env_id=block["env_id"],
             gap=block.get("gap", {}),
+            camera=block.get("camera", {}),
             seeds=block.get("seeds", {}),
             policy=block.get("policy", ""),
             extra=block.get("extra", {}),

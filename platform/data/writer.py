@@ -168,9 +168,10 @@ class DatasetWriter:
         for name, old, new in checks:
             if old != new:
                 raise _refuse(self.root, name, old, new)
-        diff = first_difference(old_meta.gap, self.meta.gap, "gap")
-        if diff:
-            raise _refuse(self.root, *diff)
+        for name in ("gap", "camera"):
+            diff = first_difference(getattr(old_meta, name), getattr(self.meta, name), name)
+            if diff:
+                raise _refuse(self.root, *diff)
 
         self.chunks_size = int(info["chunks_size"])
         vinfo = self._video_info[C.KEY_IMAGE]

@@ -71,3 +71,27 @@ def run_dir_of(checkpoint_file: Path) -> Path:
     """The run directory that holds ``checkpoints/ckpt_*.pt``."""
     checkpoint_file = Path(checkpoint_file)
     return checkpoint_file.parent.parent if checkpoint_file.parent.name == CHECKPOINT_DIR else checkpoint_file.parent
+
+
+def env_camera(env: Any) -> dict[str, Any] | None:
+    """The nominal camera ``env`` renders from, as plain JSON (``CameraSpec`` fields); None if it has none."""
+    import dataclasses
+
+    cam = getattr(getattr(env, "unwrapped", env), "camera", None)
+    if cam is None or not dataclasses.is_dataclass(cam):
+        return None
+    return json.loads(json.dumps(dataclasses.asdict(cam)))
+
+
+def check_same_camera(trained: dict[str, Any] | None, now: dict[str, Any] | None, source: str, env_id: str) -> None:
+    """Refuse to run an image-only agent on images from another nominal camera than it was trained on.
+
+    ``trained`` is the checkpoint's ``meta["camera"]`` (None for checkpoints that predate it: not checked).
+    Reality's gap offsets the pose inside the bridge and is not a different nominal camera.
+    """
+    if trained is None or now is None or trained == now:
+        return
+    field = next((k for k in sorted(set(trained) | set(now)) if trained.get(k) != now.get(k)), "?")
+    raise ValueError(f"{source} was trained on images from a camera with {field}={trained.get(field)!r}, but {env_id} "
+                     f"renders with {field}={now.get(field)!r}: the agent sees only the image; use a checkpoint "
+                     f"trained with this camera")

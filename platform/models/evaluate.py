@@ -29,7 +29,7 @@ from simreal.constants import WORLDS
 
 from .agent_base import Agent
 from .agents import make_agent
-from .checkpoint import atomic_write_text, find_checkpoint, run_dir_of
+from .checkpoint import atomic_write_text, check_same_camera, env_camera, find_checkpoint, run_dir_of
 from .config import Config
 from .rollout import EpisodeStats, episode_seed, run_episode
 from .train import env_factory
@@ -87,10 +87,16 @@ class LoadedPolicy:
     marks the observation as is_first). ``explore=False`` acts with the policy's mean.
     """
 
-    def __init__(self, agent: Agent, explore: bool = False, description: str = ""):
+    def __init__(self, agent: Agent, explore: bool = False, description: str = "",
+                 trained_camera: dict[str, Any] | None = None):
         self.agent, self.explore, self.description = agent, explore, description
+        self.trained_camera = trained_camera
         self._state: Any = None
         self._first = True
+
+    def check_env(self, env: Any, env_id: str = "the env") -> None:
+        """Raise a one-line ValueError if ``env`` renders from another nominal camera than the agent was trained on."""
+        check_same_camera(self.trained_camera, env_camera(env), f"checkpoint {self.description}", env_id)
 
     def reset(self) -> None:
         self._state, self._first = None, True
@@ -104,7 +110,8 @@ class LoadedPolicy:
 def load_policy(checkpoint_dir: Path, explore: bool = False) -> LoadedPolicy:
     """The policy of the checkpoint in ``checkpoint_dir`` (run dir or .pt), for ``simreal collect --policy``."""
     agent, ckpt = load_agent(Path(checkpoint_dir))
-    return LoadedPolicy(agent, explore, description=f"{ckpt['agent']}:{ckpt['_file']}")
+    return LoadedPolicy(agent, explore, description=f"{ckpt['agent']}:{ckpt['_file']}",
+                        trained_camera=ckpt.get("meta", {}).get("camera"))
 
 
 def _bootstrap_ci(values: np.ndarray, seed: int, n_boot: int = 2000) -> tuple[float, float]:
@@ -172,6 +179,11 @@ def run_evaluate(args: EvalArgs) -> dict[str, Any]:
         raise ValueError(f"checkpoint {ckpt['_file']} does not name its env; pass --env")
     gap = args.gap if args.gap is not None else (meta.get("gap") if args.env is None else None)
     env = env_factory(env_id, gap, args.env_kwargs, args.max_episode_steps)()
+    try:
+        check_same_camera(meta.get("camera"), env_camera(env), f"checkpoint {ckpt['_file']}", env_id)
+    except ValueError:
+        env.close()
+        raise
     policy = LoadedPolicy(agent, explore=False)
     writer = recorder = None
     if args.record is not None:
@@ -182,6 +194,7 @@ def run_evaluate(args: EvalArgs) -> dict[str, Any]:
         gap_value = dataclasses.asdict(gap_spec) if dataclasses.is_dataclass(gap_spec) else {}
         writer = DatasetWriter(args.record, action_dim=int(env.action_space.shape[0]),
                                meta=DatasetMeta(world=world, task=task, env_id=env_id, gap=gap_value,
+                                                camera=env_camera(env) or {},
                                                 seeds={"eval": args.seed}, policy=f"{ckpt['agent']}:{ckpt['_file']}"))
         recorder = EpisodeRecorder(writer)
     stats: list[EpisodeStats] = []

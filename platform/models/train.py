@@ -28,7 +28,8 @@ import torch
 
 from .agent_base import Agent
 from .agents import make_agent
-from .checkpoint import REPLAY_DIR, atomic_write_text, find_checkpoint, load_checkpoint, save_checkpoint
+from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_camera, find_checkpoint,
+                         load_checkpoint, save_checkpoint)
 from .config import AgentName, Config, PresetName, apply_overrides, get_preset
 from .logger import MetricsLogger, make_progress
 from .replay import Replay
@@ -125,11 +126,16 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def load_agent_weights(agent: Agent, path: Path) -> dict[str, Any]:
-    """Load the model weights of the checkpoint at ``path`` into ``agent`` (names and shapes must match)."""
+def load_agent_weights(agent: Agent, path: Path, camera: dict[str, Any] | None = None,
+                       env_id: str = "this run's env") -> dict[str, Any]:
+    """Load the model weights of the checkpoint at ``path`` into ``agent`` (names and shapes must match).
+
+    ``camera`` (``env_camera`` of the env the agent will see) must match the camera the checkpoint was trained on.
+    """
     ckpt = load_checkpoint(path)
     if ckpt.get("agent") != agent.name:
         raise ValueError(f"init checkpoint {path} holds a {ckpt.get('agent')!r} agent, this run trains {agent.name!r}")
+    check_same_camera(ckpt.get("meta", {}).get("camera"), camera, f"init checkpoint {path}", env_id)
     try:
         agent.load_state_dict(ckpt["model"])
     except RuntimeError as exc:
@@ -151,6 +157,9 @@ class Trainer:
         self.progress_enabled = progress
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.env = make_env()
+        camera = env_camera(self.env)
+        if camera is not None:
+            self.meta["camera"] = camera
         self.eval_env: gym.Env | None = None
         space = self.env.action_space
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
@@ -169,7 +178,7 @@ class Trainer:
             self._resume(ckpt_file, freeze)
         else:
             if init is not None:
-                load_agent_weights(self.agent, Path(init))
+                load_agent_weights(self.agent, Path(init), camera, str(self.meta.get("env", "this run's env")))
             if freeze:
                 self.agent.freeze(freeze)
         self.logger = MetricsLogger(self.run_dir)

@@ -56,7 +56,7 @@ class MujocoBridge(ControlledPandaBridge):
 
     Args:
         task: the task whose scene is built (reach has no cube; push draws the goal disc).
-        camera: the fixed camera (image size, pose, field of view; the gap offsets the pose).
+        camera: the fixed camera (image size, pose, field of view; the gap offsets the pose); None: ``task.camera``.
         gap: a preset name, a ``GapSpec``, or None for the gap-free world.
         gap_seed: seed of the one draw of this reality's ``GapSample``.
         real_time: run physics in a background thread at wall-clock rate (velocity interface).

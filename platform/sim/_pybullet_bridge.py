@@ -78,7 +78,7 @@ class PyBulletBridge(ControlledPandaBridge):
 
     Args:
         task: The task whose scene is built (cube for position/push, goal disc for push).
-        camera: The fixed camera the observations are rendered from.
+        camera: The fixed camera the observations are rendered from; None: ``task.camera``.
         real_time: Pace ``send_action`` to the wall clock at 10 Hz.
         renderer: ``"tiny"`` (TinyRenderer, CPU), ``"egl"`` (the EGL plugin on the
             machine's OpenGL driver) or ``"auto"`` (the fastest that works here: tiny,

@@ -1,0 +1,102 @@
+"""Linear probe: how well does a trained agent's representation locate the end effector?
+
+Filters recorded episodes through the checkpoint's encoder and RSSM (eq. (1), posterior, the actions that were
+actually taken), fits ridge regression from (a) the encoder embedding and (b) the model state (h_t, z_t) to the
+true EE position on the even-numbered episodes, and prints the held-out RMS error per axis (odd episodes) next to
+predicting the training mean. The agent sees only the image, so this is what it can know of where its hand is.
+
+    simreal collect --env simreal/Reach-sim-v0 --policy expert --episodes 20 --out runs/probe_expert
+    python3 scripts/probe_ee.py runs/learn_cpu_reach6 runs/probe_expert [more datasets ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from simreal import constants as C
+from simreal.data import EpisodeDataset
+from simreal.models.evaluate import load_agent
+
+
+def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    mu, sd = x.mean(0), x.std(0) + 1e-6
+    xs = (x - mu) / sd
+    w = np.linalg.solve(xs.T @ xs + alpha * np.eye(xs.shape[1]), xs.T @ (y - y.mean(0)))
+    return mu, sd, w, y.mean(0)
+
+
+def ridge_predict(model, x: np.ndarray) -> np.ndarray:
+    mu, sd, w, y0 = model
+    return (x - mu) / sd @ w + y0
+
+
+@torch.no_grad()
+def episode_features(agent, ep: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Embedding (T, E), model state (T, F), predicted reward (T,) and the actor's mean action (T, A)."""
+    wm = agent.world_model
+    images = torch.as_tensor(ep[C.KEY_IMAGE])
+    embed = wm.embed(images)  # (T, E)
+    action = torch.as_tensor(ep[C.KEY_ACTION], dtype=torch.float32)[None]  # frame t holds a_{t-1}
+    is_first = torch.as_tensor(ep[C.KEY_IS_FIRST], dtype=torch.bool)[None]
+    post, _, _ = wm.rssm.observe(embed[None], action, is_first)
+    feats = post.features()[0]
+    reward, _ = wm.heads(feats)
+    mean_action = agent.actor(feats).mean.clamp(-1.0, 1.0)
+    return embed.numpy(), feats.numpy(), reward.numpy(), mean_action.numpy()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("datasets", nargs="+")
+    ap.add_argument("--alpha", type=float, default=10.0, help="ridge penalty on standardised features")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    agent, ckpt = load_agent(args.checkpoint)
+    agent.eval()
+    split: dict[str, dict[str, list[np.ndarray]]] = {
+        s: {"embed": [], "state": [], "ee": [], "reward": [], "reward_pred": [], "actor": [], "goal": []}
+        for s in ("train", "test")}
+    keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
+    for path in args.datasets:
+        ds = EpisodeDataset.open(path)
+        for i, ep in enumerate(ds.iter_episodes(keys=keys)):
+            embed, state, reward_pred, actor = episode_features(agent, ep)
+            part = split["train" if i % 2 == 0 else "test"]
+            for k, v in (("embed", embed), ("state", state), ("reward_pred", reward_pred), ("actor", actor),
+                         ("ee", ep[C.KEY_EE_POS_TRUE]), ("reward", ep[C.KEY_REWARD]), ("goal", ep[C.KEY_GOAL_POS])):
+                part[k].append(np.asarray(v)[1:])  # frame 0 has no reward
+    data = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in split.items()}
+    y_tr, y_te = data["train"]["ee"], data["test"]["ee"]
+    print(f"checkpoint {ckpt['_file']}; {len(y_tr)} train / {len(y_te)} held-out frames")
+    print(f"EE spread (std) in the held-out frames, mm: {np.round(1e3 * y_te.std(0), 1).tolist()}")
+    print("| features | RMS error x mm | y mm | z mm | distance mm |")
+    print("|---|---:|---:|---:|---:|")
+    rows = {"training mean": np.broadcast_to(y_tr.mean(0), y_te.shape)}
+    for name in ("embed", "state"):
+        model = ridge_fit(data["train"][name], y_tr, args.alpha)
+        rows[f"{name} ({data['train'][name].shape[1]})"] = ridge_predict(model, data["test"][name])
+    for name, pred in rows.items():
+        err = pred - y_te
+        rms = 1e3 * np.sqrt((err**2).mean(0))
+        dist = 1e3 * np.sqrt((err**2).sum(1).mean())
+        print(f"| {name} | {rms[0]:.1f} | {rms[1]:.1f} | {rms[2]:.1f} | {dist:.1f} |")
+    every = {k: np.concatenate([data["train"][k], data["test"][k]]) for k in data["train"]}
+    r, r_hat = every["reward"], every["reward_pred"]
+    print(f"reward head on all frames: RMS error {np.sqrt(((r_hat - r) ** 2).mean()):.4f}, corr {np.corrcoef(r, r_hat)[0, 1]:.3f}")
+    to_goal = every["goal"] - every["ee"]
+    print("actor's mean action vs the direction to the goal, per axis (frames more than 1 cm off on that axis):")
+    for k, axis in enumerate("xyz"):
+        far = np.abs(to_goal[:, k]) > 0.01
+        if far.any():
+            agree = np.mean(np.sign(every["actor"][far, k]) == np.sign(to_goal[far, k]))
+            print(f"  {axis}: sign agrees on {agree:.1%} of {int(far.sum())} frames; "
+                  f"mean action where goal is +{axis}: {every['actor'][far & (to_goal[:, k] > 0), k].mean():+.2f}, "
+                  f"where -{axis}: {every['actor'][far & (to_goal[:, k] < 0), k].mean():+.2f}")
+
+
+if __name__ == "__main__":
+    main()
