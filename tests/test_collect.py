@@ -119,7 +119,7 @@ def test_missing_checkpoint_path_is_named_in_one_line(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_checkpoint_policy_plugs_into_collect(tmp_path):
+def test_checkpoint_policy_plugs_into_collect(tmp_path, monkeypatch):
     import torch
 
     from simreal.models import TrainArgs, run_train
@@ -132,9 +132,20 @@ def test_checkpoint_policy_plugs_into_collect(tmp_path):
     assert collect_cli(out, "--policy", str(run_dir), env="simreal/Push-sim-v0", episodes=1) == 0
     ds = EpisodeDataset.open(out)
     assert ds.num_episodes == 1 and ds.meta.policy.startswith("drqv2:") and str(run_dir) in ds.meta.policy
-    # A push (2-D) checkpoint on reach (3-D actions) fails naming both shapes.
+    # A push checkpoint on reach: refused up front, since reach renders from another camera.
+    import dataclasses
+
+    from simreal import scene, tasks
     from simreal.models import load_policy
 
+    env = CollectArgs(env="simreal/Reach-sim-v0", out=out).make_env()
+    try:
+        with pytest.raises(ValueError, match=r"trained on images from a camera with eye_pos_m=\[1.05, 0.0, 0.62\]"):
+            make_policy(str(run_dir), env, checkpoint_loader=load_policy)
+    finally:
+        env.close()
+    # On the same camera, its 2-D actions on reach (3-D) fail naming both shapes.
+    monkeypatch.setitem(tasks.TASKS, "reach", dataclasses.replace(tasks.REACH, camera=scene.DEFAULT_CAMERA))
     env = CollectArgs(env="simreal/Reach-sim-v0", out=out).make_env()
     try:
         policy = make_policy(str(run_dir), env, checkpoint_loader=load_policy)
