@@ -140,7 +140,7 @@ def test_checkpoint_policy_plugs_into_collect(tmp_path, monkeypatch):
 
     env = CollectArgs(env="simreal/Reach-sim-v0", out=out).make_env()
     try:
-        with pytest.raises(ValueError, match=r"trained on images from a camera with eye_pos_m=\[1.05, 0.0, 0.62\]"):
+        with pytest.raises(ValueError, match=r"trained on images from a camera with camera\['eye_pos_m'\]\[0\]=1.05, but .* renders with camera\['eye_pos_m'\]\[0\]=1.1:"):
             make_policy(str(run_dir), env, checkpoint_loader=load_policy)
     finally:
         env.close()

@@ -189,7 +189,7 @@ def test_a_checkpoint_is_refused_where_the_env_renders_from_another_camera(tmp_p
     run_evaluate(EvalArgs(checkpoint=run_dir, episodes=1, max_episode_steps=3))  # same camera: accepted
 
     monkeypatch.setitem(tasks.TASKS, "reach", dataclasses.replace(tasks.REACH, camera=scene.DEFAULT_CAMERA))
-    message = r"was trained on images from a camera with eye_pos_m=\[1.1, 0.5, 0.5\], but .* renders with eye_pos_m="
+    message = r"was trained on images from a camera with camera\['eye_pos_m'\]\[0\]=1.1, but .* renders with camera\['eye_pos_m'\]\[0\]=1.05:"
     with pytest.raises(ValueError, match="checkpoint .*" + message):
         run_evaluate(EvalArgs(checkpoint=run_dir, episodes=1, max_episode_steps=3))
     with pytest.raises(ValueError, match="init checkpoint .*" + message):

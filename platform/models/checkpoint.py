@@ -15,6 +15,7 @@ evicted episode files deleted.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -22,6 +23,7 @@ from typing import Any
 
 import torch
 
+from simreal.data.meta import first_difference
 from simreal.fsio import atomic_write_bytes, atomic_write_text
 
 CHECKPOINT_DIR = "checkpoints"
@@ -75,8 +77,6 @@ def run_dir_of(checkpoint_file: Path) -> Path:
 
 def env_camera(env: Any) -> dict[str, Any] | None:
     """The nominal camera ``env`` renders from, as plain JSON (``CameraSpec`` fields); None if it has none."""
-    import dataclasses
-
     cam = getattr(getattr(env, "unwrapped", env), "camera", None)
     if cam is None or not dataclasses.is_dataclass(cam):
         return None
@@ -89,9 +89,9 @@ def check_same_camera(trained: dict[str, Any] | None, now: dict[str, Any] | None
     ``trained`` is the checkpoint's ``meta["camera"]`` (None for checkpoints that predate it: not checked).
     Reality's gap offsets the pose inside the bridge and is not a different nominal camera.
     """
-    if trained is None or now is None or trained == now:
+    diff = None if trained is None or now is None else first_difference(trained, now, "camera")
+    if diff is None:
         return
-    field = next((k for k in sorted(set(trained) | set(now)) if trained.get(k) != now.get(k)), "?")
-    raise ValueError(f"{source} was trained on images from a camera with {field}={trained.get(field)!r}, but {env_id} "
-                     f"renders with {field}={now.get(field)!r}: the agent sees only the image; use a checkpoint "
-                     f"trained with this camera")
+    path, old, new = diff
+    raise ValueError(f"{source} was trained on images from a camera with {path}={old!r}, but {env_id} renders with "
+                     f"{path}={new!r}: the agent sees only the image; use a checkpoint trained with this camera")
