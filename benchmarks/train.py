@@ -19,6 +19,10 @@ against the optimised one (same seed, same random draws).
 
     python benchmarks/train.py                     # all presets, torch's default threads
     python benchmarks/train.py --presets cpu paper --threads 2 --repeats 5
+    python benchmarks/train.py --presets cpu --no-retain-memory   # glibc's default malloc (page faults)
+
+Like ``simreal train``, the benchmark first makes glibc keep freed memory
+(models/cpu_memory.py); both versions run under that setting.
 
 This is a benchmark, not a test: it prints a table and asserts nothing.
 """
@@ -38,6 +42,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from simreal.models import losses
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
+from simreal.models.cpu_memory import retain_freed_memory
 from simreal.models.dreamer import DreamerAgent
 from simreal.models.nets import preprocess_images
 from simreal.models.rssm import RSSMState, sample_straight_through
@@ -299,14 +304,17 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=["smoke", "cpu", "paper"])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--no-retain-memory", action="store_true",
+                        help="leave glibc's malloc as it is (mmap + trim: large tensors page-fault on every update)")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    retained = False if args.no_retain_memory else retain_freed_memory()
     rate = matmul_rate_flops()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
-          f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s")
+          f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s; freed memory retained (mallopt): {retained}")
     print(HEADER)
     print("-" * len(HEADER))
     rows = []

@@ -8,6 +8,8 @@ import copy
 import dataclasses
 import inspect
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -686,3 +688,36 @@ def test_lambda_return_limits(H, N, lam, seed):
     for tau in reversed(range(H)):
         expected_last = reward[tau] + discount[tau] * expected_last
         torch.testing.assert_close(mc[tau], expected_last)
+
+
+_FAULTS_SCRIPT = """
+import resource, sys
+import torch
+from simreal.models.cpu_memory import retain_freed_memory
+retained = retain_freed_memory() if sys.argv[1] == "retain" else False
+
+def faults_of_one_cycle():
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    x = torch.empty(16 * 2**20)  # 64 MiB: glibc would mmap it
+    x.fill_(1.0)
+    del x
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+faults_of_one_cycle()  # the first allocation has to fault its pages in either way
+print(retained, min(faults_of_one_cycle() for _ in range(3)))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's; elsewhere it is a no-op")
+def test_retain_freed_memory_stops_large_tensors_page_faulting_again():
+    """A freed 64 MiB tensor's pages are reused by the next one (16,384 4-KiB pages faulted without the setting)."""
+    def run(mode: str) -> tuple[str, int]:
+        out = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT, mode], capture_output=True, text=True, check=True)
+        retained, faults = out.stdout.split()
+        return retained, int(faults)
+
+    default_retained, default_faults = run("default")
+    retained, faults = run("retain")
+    assert default_retained == "False" and retained == "True"
+    assert default_faults > 8_000, default_faults  # the page faults the setting removes are there without it
+    assert faults < 500, faults

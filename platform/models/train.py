@@ -31,6 +31,7 @@ from .agents import make_agent
 from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_camera, find_checkpoint,
                          load_checkpoint, save_checkpoint)
 from .config import AgentName, Config, PresetName, apply_overrides, get_preset
+from .cpu_memory import retain_freed_memory
 from .logger import MetricsLogger, make_progress
 from .replay import Replay
 from .rollout import EpisodeStats, episode_seed, random_policy, run_episode
@@ -69,6 +70,9 @@ class TrainArgs:
     """Config overrides section.field=value, e.g. world_model.reward_loss_scale=10 (a resumed run must match)."""
     num_threads: int | None = None
     """torch intra-op threads (None: torch's default)."""
+    retain_memory: bool = True
+    """Keep freed memory in the process (glibc mallopt, models/cpu_memory.py): saves the page faults of
+    re-allocating large tensors every update (~7% of a cpu-preset update, ~12% of a paper-preset one)."""
     progress: bool = True
     """Show a rich progress bar."""
 
@@ -368,6 +372,8 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
     """Entry point of ``simreal train``: resolve the config, save it as run_dir/config.json, train or resume."""
     if args.num_threads is not None:
         torch.set_num_threads(args.num_threads)
+    if args.retain_memory:
+        retain_freed_memory()
     cfg = resolve_config(args)
     run_dir = Path(args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
