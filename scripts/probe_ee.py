@@ -5,6 +5,13 @@ actually taken), fits ridge regression from (a) the encoder embedding and (b) th
 true EE position on the even-numbered episodes, and prints the held-out RMS error per axis (odd episodes) next to
 predicting the training mean. The agent sees only the image, so this is what it can know of where its hand is.
 
+``--dynamics-steps K`` (default 5) also probes what the *model* believes an action does: from every frame's
+posterior state it rolls the prior (eqs. (1a), (1b), the most likely z~ at each step, no sampling) K steps with a
+constant action of +1 and of -1 along each axis, and reads the EE position of the two end states with the state
+probe. Half their difference is the imagined displacement per K steps (the env moves the EE 5 mm per unit action
+per step, so the truth is 5 K mm along that axis and 0 across). It prints the same for the reward head next to
+eq. (11) at the true EE moved by the true displacement: does imagination see the reward rise toward the goal?
+
     simreal collect --env simreal/Reach-sim-v0 --policy expert --episodes 20 --out runs/probe_expert
     python3 scripts/probe_ee.py runs/learn_cpu_reach6 runs/probe_expert [more datasets ...]
 """
@@ -19,6 +26,9 @@ import torch
 from simreal import constants as C
 from simreal.data import EpisodeDataset
 from simreal.models.evaluate import load_agent
+from simreal.tasks import REACH, REWARD_THRESHOLD_M, eq11_reward
+
+STEP_M_PER_UNIT_ACTION = 0.005  # the reach env's velocity command: 5 mm per unit action per control step
 
 
 def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -48,11 +58,31 @@ def episode_features(agent, ep: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
     return embed.numpy(), feats.numpy(), reward.numpy(), mean_action.numpy()
 
 
+@torch.no_grad()
+def imagined_push(agent, feats: np.ndarray, axis: int, sign: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Roll the prior ``steps`` steps from states ``feats`` (N, F) with action sign * e_axis; most likely z~ each step.
+
+    Returns the end features (N, F) and the imagined reward at the end (N,).
+    """
+    rssm = agent.world_model.rssm
+    f = torch.as_tensor(feats)
+    deter, stoch = f[:, :rssm.deter_dim], f[:, rssm.deter_dim:]
+    action = torch.zeros(len(f), agent.action_dim)
+    action[:, axis] = sign
+    for _ in range(steps):
+        deter = rssm.deterministic_step(deter, stoch, action)
+        logits = rssm.prior_logits(deter)  # (N, G, C)
+        stoch = torch.nn.functional.one_hot(logits.argmax(-1), rssm.classes).flatten(-2).to(deter.dtype)
+    end = torch.cat([deter, stoch], -1)
+    return end.numpy(), agent.world_model.heads(end)[0].numpy()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
     ap.add_argument("datasets", nargs="+")
     ap.add_argument("--alpha", type=float, default=10.0, help="ridge penalty on standardised features")
+    ap.add_argument("--dynamics-steps", type=int, default=5, help="steps of the imagined-response probe (0: skip)")
     args = ap.parse_args()
     torch.manual_seed(0)
     agent, ckpt = load_agent(args.checkpoint)
@@ -76,8 +106,9 @@ def main() -> None:
     print("| features | RMS error x mm | y mm | z mm | distance mm |")
     print("|---|---:|---:|---:|---:|")
     rows = {"training mean": np.broadcast_to(y_tr.mean(0), y_te.shape)}
+    probes = {}
     for name in ("embed", "state"):
-        model = ridge_fit(data["train"][name], y_tr, args.alpha)
+        probes[name] = model = ridge_fit(data["train"][name], y_tr, args.alpha)
         rows[f"{name} ({data['train'][name].shape[1]})"] = ridge_predict(model, data["test"][name])
     for name, pred in rows.items():
         err = pred - y_te
@@ -96,6 +127,33 @@ def main() -> None:
             print(f"  {axis}: sign agrees on {agree:.1%} of {int(far.sum())} frames; "
                   f"mean action where goal is +{axis}: {every['actor'][far & (to_goal[:, k] > 0), k].mean():+.2f}, "
                   f"where -{axis}: {every['actor'][far & (to_goal[:, k] < 0), k].mean():+.2f}")
+    if args.dynamics_steps > 0:
+        test = data["test"]
+        print_dynamics_probe(agent, probes["state"], test["state"], test["ee"], test["goal"], args.dynamics_steps)
+
+
+def print_dynamics_probe(agent, state_probe, feats: np.ndarray, ee: np.ndarray, goal: np.ndarray, steps: int) -> None:
+    """The imagined response to constant actions along each axis (see the module docstring), on held-out frames."""
+    true_mm = 1e3 * STEP_M_PER_UNIT_ACTION * steps
+    print(f"imagined response to {steps} steps of a = +-1 along one axis (truth: {true_mm:.0f} mm along it, 0 across), "
+          "EE read by the state probe, mean over frames:")
+    print("| action axis | imagined dx mm | dy mm | dz mm | imagined reward change | eq. (11) change | sign agrees |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    diag = REACH.area_diagonal_m
+    for k, axis in enumerate("xyz"):
+        ends = {sgn: imagined_push(agent, feats, k, sgn, steps) for sgn in (1.0, -1.0)}
+        disp = 1e3 * (ridge_predict(state_probe, ends[1.0][0]) - ridge_predict(state_probe, ends[-1.0][0])) / 2
+        d_reward = (ends[1.0][1] - ends[-1.0][1]) / 2
+        shift = np.zeros(3)
+        shift[k] = STEP_M_PER_UNIT_ACTION * steps
+        true_reward = {sgn: eq11_reward(np.linalg.norm(ee + sgn * shift - goal, axis=1), diag, REWARD_THRESHOLD_M)
+                       for sgn in (1.0, -1.0)}
+        d_true = (true_reward[1.0] - true_reward[-1.0]) / 2
+        moving = np.abs(d_true) > 1e-6
+        agree = np.mean(np.sign(d_reward[moving]) == np.sign(d_true[moving]))
+        print(f"| {axis} | {disp[:, 0].mean():+.1f} | {disp[:, 1].mean():+.1f} | {disp[:, 2].mean():+.1f} | "
+              f"{d_reward.mean():+.4f} (|.| {np.abs(d_reward).mean():.4f}) | {d_true.mean():+.4f} "
+              f"(|.| {np.abs(d_true).mean():.4f}) | {agree:.1%} |")
 
 
 if __name__ == "__main__":

@@ -703,14 +703,16 @@ def faults_of_one_cycle():
     del x
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
-faults_of_one_cycle()  # the first allocation has to fault its pages in either way
-print(retained, min(faults_of_one_cycle() for _ in range(3)))
+for _ in range(5):  # warm-up: the first allocations fault their pages in either way (glibc may place the
+    faults_of_one_cycle()  # second one at a new address before it settles on reusing freed chunks)
+print(retained, min(faults_of_one_cycle() for _ in range(5)))
 """
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's; elsewhere it is a no-op")
 def test_retain_freed_memory_stops_large_tensors_page_faulting_again():
-    """A freed 64 MiB tensor's pages are reused by the next one (16,384 4-KiB pages faulted without the setting)."""
+    """After warm-up a freed 64 MiB tensor's pages are reused by the next one (16,384 4-KiB pages faulted without the
+    setting, every time)."""
     def run(mode: str) -> tuple[str, int]:
         out = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT, mode], capture_output=True, text=True, check=True)
         retained, faults = out.stdout.split()
