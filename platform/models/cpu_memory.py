@@ -7,8 +7,8 @@ OS. PyTorch's CPU allocator passes every tensor straight to malloc, so each
 update re-allocates its large activations (a cpu-preset world-model update has
 conv activations of 8 M floats) from pages the kernel has to fault in and zero
 again: 73,000 minor page faults per cpu-preset world-model update, about 60 ms of its ~0.52 s
-(paper preset: 640,000 faults, ~0.9 s of ~5.8 s). This is the reason Intel's PyTorch CPU
-guides preload jemalloc or tcmalloc.
+(paper preset: 640,000 faults, ~0.9 s of ~5.8 s). Intel's PyTorch CPU tuning guides recommend
+preloading jemalloc or tcmalloc for the same reason.
 
 :func:`retain_freed_memory` asks glibc (``mallopt``) to serve every request
 from the heap (``M_MMAP_MAX = 0``) and never to trim it (``M_TRIM_THRESHOLD``

@@ -72,7 +72,7 @@ class TrainArgs:
     """torch intra-op threads (None: torch's default)."""
     retain_memory: bool = True
     """Keep freed memory in the process (glibc mallopt, models/cpu_memory.py): saves the page faults of
-    re-allocating large tensors every update (~7% of a cpu-preset update, ~12% of a paper-preset one)."""
+    re-allocating large tensors every update (4-7% of a cpu-preset update, ~12% of a paper-preset one)."""
     progress: bool = True
     """Show a rich progress bar."""
 
