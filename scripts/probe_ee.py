@@ -11,6 +11,9 @@ constant action of +1 and of -1 along each axis, and reads the EE position of th
 probe. Half their difference is the imagined displacement per K steps (the env moves the EE 5 mm per unit action
 per step, so the truth is 5 K mm along that axis and 0 across). It prints the same for the reward head next to
 eq. (11) at the true EE moved by the true displacement: does imagination see the reward rise toward the goal?
+Reading imagined states with a probe fitted on posterior states is checked first: the recorded actions are
+imagined K = 1 and 5 steps ahead from each frame, and the probe's error on those imagined states is printed next
+to its error on the posterior states of the same frames.
 
     simreal collect --env simreal/Reach-sim-v0 --policy expert --episodes 20 --out runs/probe_expert
     python3 scripts/probe_ee.py runs/learn_cpu_reach6 runs/probe_expert [more datasets ...]
@@ -91,11 +94,14 @@ def main() -> None:
         s: {"embed": [], "state": [], "ee": [], "reward": [], "reward_pred": [], "actor": [], "goal": []}
         for s in ("train", "test")}
     keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
+    held_out: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for path in args.datasets:
         ds = EpisodeDataset.open(path)
         for i, ep in enumerate(ds.iter_episodes(keys=keys)):
             embed, state, reward_pred, actor = episode_features(agent, ep)
             part = split["train" if i % 2 == 0 else "test"]
+            if i % 2 == 1:
+                held_out.append((state, np.asarray(ep[C.KEY_EE_POS_TRUE]), np.asarray(ep[C.KEY_ACTION], np.float32)))
             for k, v in (("embed", embed), ("state", state), ("reward_pred", reward_pred), ("actor", actor),
                          ("ee", ep[C.KEY_EE_POS_TRUE]), ("reward", ep[C.KEY_REWARD]), ("goal", ep[C.KEY_GOAL_POS])):
                 part[k].append(np.asarray(v)[1:])  # frame 0 has no reward
@@ -129,7 +135,36 @@ def main() -> None:
                   f"where -{axis}: {every['actor'][far & (to_goal[:, k] < 0), k].mean():+.2f}")
     if args.dynamics_steps > 0:
         test = data["test"]
+        print_rollout_check(agent, probes["state"], held_out)
         print_dynamics_probe(agent, probes["state"], test["state"], test["ee"], test["goal"], args.dynamics_steps)
+
+
+@torch.no_grad()
+def print_rollout_check(agent, state_probe, episodes: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                        steps: tuple[int, ...] = (1, 5)) -> None:
+    """Probe error on states imagined with the recorded actions vs on posterior states, K steps ahead.
+
+    episodes: (features (T, F), true EE (T, 3), actions (T, A)) of held-out episodes; frame t holds a_{t-1}.
+    """
+    rssm = agent.world_model.rssm
+    for K in steps:
+        err_imagined, err_posterior = [], []
+        for feats, ee, actions in episodes:
+            T = len(feats)
+            if T <= K:
+                continue
+            f = torch.as_tensor(feats[:T - K])
+            deter, stoch = f[:, :rssm.deter_dim], f[:, rssm.deter_dim:]
+            for k in range(1, K + 1):
+                deter = rssm.deterministic_step(deter, stoch, torch.as_tensor(actions[k:T - K + k]))
+                stoch = torch.nn.functional.one_hot(rssm.prior_logits(deter).argmax(-1), rssm.classes).flatten(-2)
+                stoch = stoch.to(deter.dtype)
+            err_imagined.append(ridge_predict(state_probe, torch.cat([deter, stoch], -1).numpy()) - ee[K:])
+            err_posterior.append(ridge_predict(state_probe, feats[K:]) - ee[K:])
+        rms_im = 1e3 * np.sqrt((np.concatenate(err_imagined) ** 2).mean(0))
+        rms_post = 1e3 * np.sqrt((np.concatenate(err_posterior) ** 2).mean(0))
+        print(f"state probe on states imagined {K} step(s) ahead with the recorded actions: RMS x/y/z mm "
+              f"{rms_im.round(1).tolist()} (on the posterior states of the same frames: {rms_post.round(1).tolist()})")
 
 
 def print_dynamics_probe(agent, state_probe, feats: np.ndarray, ee: np.ndarray, goal: np.ndarray, steps: int) -> None:
