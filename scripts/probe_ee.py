@@ -29,9 +29,9 @@ import torch
 from simreal import constants as C
 from simreal.data import EpisodeDataset
 from simreal.models.evaluate import load_agent
-from simreal.tasks import REACH, REWARD_THRESHOLD_M, eq11_reward
+from simreal.tasks import ACTION_SCALE_M_S, CTRL_DT_S, REACH, REWARD_THRESHOLD_M, eq11_reward
 
-STEP_M_PER_UNIT_ACTION = 0.005  # the reach env's velocity command: 5 mm per unit action per control step
+STEP_M_PER_UNIT_ACTION = ACTION_SCALE_M_S * CTRL_DT_S  # EE displacement per unit action per control step (5 mm)
 
 
 def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -62,21 +62,28 @@ def episode_features(agent, ep: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
 
 
 @torch.no_grad()
-def imagined_push(agent, feats: np.ndarray, axis: int, sign: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Roll the prior ``steps`` steps from states ``feats`` (N, F) with action sign * e_axis; most likely z~ each step.
-
-    Returns the end features (N, F) and the imagined reward at the end (N,).
-    """
+def imagine_mode(agent, feats: np.ndarray, actions: list[torch.Tensor]) -> torch.Tensor:
+    """Roll the prior (eqs. (1a), (1b)) from states ``feats`` (N, F), one step per (N, A) action, taking the most
+    likely z~ at each step (no sampling); returns the end features (N, F)."""
     rssm = agent.world_model.rssm
     f = torch.as_tensor(feats)
     deter, stoch = f[:, :rssm.deter_dim], f[:, rssm.deter_dim:]
-    action = torch.zeros(len(f), agent.action_dim)
-    action[:, axis] = sign
-    for _ in range(steps):
+    for action in actions:
         deter = rssm.deterministic_step(deter, stoch, action)
-        logits = rssm.prior_logits(deter)  # (N, G, C)
-        stoch = torch.nn.functional.one_hot(logits.argmax(-1), rssm.classes).flatten(-2).to(deter.dtype)
-    end = torch.cat([deter, stoch], -1)
+        stoch = torch.nn.functional.one_hot(rssm.prior_logits(deter).argmax(-1), rssm.classes).flatten(-2)
+        stoch = stoch.to(deter.dtype)
+    return torch.cat([deter, stoch], -1)
+
+
+@torch.no_grad()
+def imagined_push(agent, feats: np.ndarray, axis: int, sign: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Roll the prior ``steps`` steps from states ``feats`` (N, F) with action sign * e_axis (:func:`imagine_mode`).
+
+    Returns the end features (N, F) and the imagined reward at the end (N,).
+    """
+    action = torch.zeros(len(feats), agent.action_dim)
+    action[:, axis] = sign
+    end = imagine_mode(agent, feats, [action] * steps)
     return end.numpy(), agent.world_model.heads(end)[0].numpy()
 
 
@@ -146,20 +153,14 @@ def print_rollout_check(agent, state_probe, episodes: list[tuple[np.ndarray, np.
 
     episodes: (features (T, F), true EE (T, 3), actions (T, A)) of held-out episodes; frame t holds a_{t-1}.
     """
-    rssm = agent.world_model.rssm
     for K in steps:
         err_imagined, err_posterior = [], []
         for feats, ee, actions in episodes:
             T = len(feats)
             if T <= K:
                 continue
-            f = torch.as_tensor(feats[:T - K])
-            deter, stoch = f[:, :rssm.deter_dim], f[:, rssm.deter_dim:]
-            for k in range(1, K + 1):
-                deter = rssm.deterministic_step(deter, stoch, torch.as_tensor(actions[k:T - K + k]))
-                stoch = torch.nn.functional.one_hot(rssm.prior_logits(deter).argmax(-1), rssm.classes).flatten(-2)
-                stoch = stoch.to(deter.dtype)
-            err_imagined.append(ridge_predict(state_probe, torch.cat([deter, stoch], -1).numpy()) - ee[K:])
+            end = imagine_mode(agent, feats[:T - K], [torch.as_tensor(actions[k:T - K + k]) for k in range(1, K + 1)])
+            err_imagined.append(ridge_predict(state_probe, end.numpy()) - ee[K:])
             err_posterior.append(ridge_predict(state_probe, feats[K:]) - ee[K:])
         rms_im = 1e3 * np.sqrt((np.concatenate(err_imagined) ** 2).mean(0))
         rms_post = 1e3 * np.sqrt((np.concatenate(err_posterior) ** 2).mean(0))
