@@ -15,6 +15,11 @@ Reading imagined states with a probe fitted on posterior states is checked first
 imagined K = 1 and 5 steps ahead from each frame, and the probe's error on those imagined states is printed next
 to its error on the posterior states of the same frames.
 
+Caveat: this push table is not a reliable reading of the dynamics. It gives a wrong-signed displacement on every
+axis for models whose prior demonstrably uses the action with the right sign: negating the recorded actions raises
+their KL(q || p), see ``scripts/diagnose_stall.py`` section 3. Most-likely-z~ rollouts under constant +-1 actions
+are not the states imagination visits. Prefer that KL check for "does the model use action axis k?".
+
     simreal collect --env simreal/Reach-sim-v0 --policy expert --episodes 20 --out runs/probe_expert
     python3 scripts/probe_ee.py runs/learn_cpu_reach6 runs/probe_expert [more datasets ...]
 """

@@ -514,6 +514,7 @@ def test_replay_capacity_evicts_oldest_episodes():
         replay.add_episode(make_episode(9, value=i))  # 10 frames each
     assert replay.num_steps == 20 and replay.num_episodes == 2
     assert replay.episode_ids == [2, 3]
+    assert [int(ep["image"][0, 1, 1, 0]) for ep in replay.iter_episodes()] == [2, 3]  # the kept ones, oldest first
 
 
 def test_replay_sequences_cross_episodes_with_is_first():

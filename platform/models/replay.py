@@ -20,7 +20,7 @@ import bisect
 import io
 import json
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -109,6 +109,10 @@ class Replay:
     @property
     def episode_ids(self) -> list[int]:
         return list(self._ids)
+
+    def iter_episodes(self) -> Iterator[dict[str, np.ndarray]]:
+        """The stored episodes, oldest first (the arrays themselves: do not modify them)."""
+        return iter(self._episodes)
 
     def add_episode(self, episode: Mapping[str, np.ndarray], episode_id: int | None = None) -> int:
         """Store one episode (validated); evict the oldest while over capacity. Returns its id."""

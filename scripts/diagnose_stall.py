@@ -1,0 +1,230 @@
+"""Why a Reach agent stalls short of the goal: what its replay covers, what its reward head and critic believe,
+whether its dynamics use the action, and how hard imagination pushes its exploration noise down.
+
+    python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6]
+
+RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it); the datasets
+must record the true EE and goal positions (``simreal collect`` or ``simreal evaluate --record``), e.g. random
+and expert episodes, so that they cover the whole motion area and the goal. Sections:
+
+1. **Replay coverage.** The EE-goal distance of every replay frame, recovered from its reward by inverting
+   eq. (11) (Reach only: the reward is a function of that distance alone): the share of frames within 2, 4 and
+   6 cm of the goal, and the number inside the 7 mm success radius (reward 1).
+2. **Reward head and critic by distance band**, on the datasets' posterior states: the true reward, the reward
+   head's prediction (eq. (4)) and the critic's value (eq. (7a)). A head that learned the reward where the agent
+   never went has the true slope toward the goal; a stalled one is flat there.
+3. **Action conditioning.** KL(q || p) between posterior and prior (eq. (2)), per step, when the RSSM is fed
+   the recorded actions, no actions, all actions negated, or one axis negated. If the model uses an action axis,
+   negating it raises the KL. This reads the model on the states it was trained on (sampled z, recorded data),
+   unlike rolling out the most likely z~ under constant actions.
+4. **Exploration pressure.** On imagined rollouts from replay batches: the derivative of the actor's
+   objective (the weighted lambda-return of eq. (8)) with respect to a common log-scale of the actor's std,
+   next to the derivative of its entropy bonus. Their ratio is the entropy weight at which the bonus would hold
+   the current std.
+5. ``--noise-sigmas``: runs the policy's mean action plus pink (1/f) noise of each std in the real env
+   (6 episodes each) and reports the share of frames near the goal: does action noise on this policy reach
+   the region its replay lacks?
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from probe_ee import episode_features  # noqa: E402  (sibling script)
+
+import simreal.sim  # noqa: E402,F401  (registers the envs)
+from simreal import constants as C  # noqa: E402
+from simreal.data import EpisodeDataset  # noqa: E402
+from simreal.models import losses  # noqa: E402
+from simreal.models.evaluate import load_agent  # noqa: E402
+from simreal.models.replay import Replay  # noqa: E402
+from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
+from simreal.models.train import to_torch_batch  # noqa: E402
+from simreal.tasks import OUT_OF_AREA_REWARD, REACH, REWARD_THRESHOLD_M  # noqa: E402
+
+BANDS_M = (0.0, 0.01, 0.02, 0.04, 0.06, 0.08, 0.10, 0.13, 0.20, 1.0)
+
+
+def eq11_distance(reward: np.ndarray, diagonal: float) -> np.ndarray:
+    """Inverse of eq. (11) outside the success radius: d_g = d_m (1 - 1.25 r). Reward 1 maps to 0 (inside the
+    radius); the out-of-area reward maps to NaN."""
+    r = np.asarray(reward, np.float64)
+    d = diagonal * (1.0 - 1.25 * r)
+    d = np.where(r >= 1.0, 0.0, d)
+    return np.where(np.isclose(r, OUT_OF_AREA_REWARD), np.nan, d)
+
+
+def replay_coverage(replay: Replay) -> None:
+    rewards = np.concatenate([ep[C.KEY_REWARD][1:] for ep in replay.iter_episodes()])
+    d = eq11_distance(rewards, REACH.area_diagonal_m)
+    d = d[np.isfinite(d)]
+    shares = ", ".join(f"< {100 * r:.0f} cm {np.mean(d < r):.2%}" for r in (0.02, 0.04, 0.06))
+    print(f"replay: {len(d)} frames in {replay.num_episodes} episodes; EE-goal distance {shares}; "
+          f"inside the {1000 * REWARD_THRESHOLD_M:.0f} mm radius: {int(np.sum(rewards >= 1.0))} frames")
+
+
+@torch.no_grad()
+def value_by_distance(agent, datasets: list[str]) -> None:
+    keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
+    dist, reward, reward_hat, value = [], [], [], []
+    for path in datasets:
+        for ep in EpisodeDataset.open(path).iter_episodes(keys=keys):
+            _, state, r_hat, _ = episode_features(agent, ep)
+            v = agent.critic(torch.as_tensor(state)).reshape(len(state)).numpy()
+            d = np.linalg.norm(np.asarray(ep[C.KEY_EE_POS_TRUE]) - np.asarray(ep[C.KEY_GOAL_POS]), axis=1)
+            for out, x in ((dist, d), (reward, ep[C.KEY_REWARD]), (reward_hat, r_hat), (value, v)):
+                out.append(np.asarray(x)[1:])  # frame 0 has no reward
+    dist, reward, reward_hat, value = map(np.concatenate, (dist, reward, reward_hat, value))
+    print("| EE-goal distance cm | frames | true reward | reward head | critic value |")
+    print("|---|---:|---:|---:|---:|")
+    for lo, hi in zip(BANDS_M[:-1], BANDS_M[1:]):
+        m = (dist >= lo) & (dist < hi)
+        if m.any():
+            print(f"| {100 * lo:.0f}-{100 * hi:.0f} | {m.sum()} | {reward[m].mean():.3f} | {reward_hat[m].mean():.3f} | "
+                  f"{value[m].mean():.1f} |")
+
+
+@torch.no_grad()
+def action_conditioning(agent, datasets: list[str], max_episodes: int = 40) -> None:
+    wm = agent.world_model
+    variants = {"recorded": lambda a: a, "zero": lambda a: a * 0, "negated": lambda a: -a}
+    for k, axis in enumerate("xyz"):
+        variants[f"{axis} negated"] = lambda a, k=k: a * torch.tensor([-1.0 if j == k else 1.0
+                                                                       for j in range(a.shape[-1])])
+    kl: dict[str, list[np.ndarray]] = {name: [] for name in variants}
+    keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST]
+    for path in datasets:
+        for i, ep in enumerate(EpisodeDataset.open(path).iter_episodes(keys=keys)):
+            if i >= max_episodes or len(ep[C.KEY_ACTION]) < 2:
+                continue
+            embed = wm.embed(torch.as_tensor(np.asarray(ep[C.KEY_IMAGE])))[None]
+            action = torch.as_tensor(np.asarray(ep[C.KEY_ACTION], np.float32))[None]
+            first = torch.as_tensor(np.asarray(ep[C.KEY_IS_FIRST], bool))[None]
+            for name, f in variants.items():
+                torch.manual_seed(0)
+                _, post_logits, prior_logits = wm.rssm.observe(embed, f(action), first)
+                q = post_logits.softmax(-1)
+                step_kl = (q * (post_logits.log_softmax(-1) - prior_logits.log_softmax(-1))).sum((-2, -1))
+                kl[name].append(step_kl[0, 1:].numpy())
+    base = np.concatenate(kl["recorded"]).mean()
+    print("| actions fed to the RSSM | KL(q || p) nats per step | change |")
+    print("|---|---:|---:|")
+    for name, values in kl.items():
+        mean = np.concatenate(values).mean()
+        print(f"| {name} | {mean:.3f} | {mean - base:+.3f} |")
+
+
+class _StdScaled(nn.Module):
+    """The actor with its std multiplied by exp(log_scale) (log_scale a scalar leaf tensor)."""
+
+    def __init__(self, actor: nn.Module, log_scale: torch.Tensor):
+        super().__init__()
+        self.actor, self.log_scale = actor, log_scale
+
+    def forward(self, features: torch.Tensor) -> torch.distributions.Normal:
+        dist = self.actor(features)
+        return torch.distributions.Normal(dist.mean, dist.stddev * self.log_scale.exp())
+
+
+def exploration_pressure(agent, replay: Replay, batch: int, seq_len: int, repeats: int = 3) -> None:
+    cfg = agent.ac_cfg
+    actor = agent.actor
+    log_scale = torch.zeros((), requires_grad=True)
+    agent.actor = _StdScaled(actor, log_scale)
+    try:
+        for _ in range(repeats):
+            data = to_torch_batch(replay.sample_sequences(batch, seq_len))
+            with torch.no_grad():
+                _, post, _ = agent.world_model.loss(data)
+            imag = agent.imagine(post.detach().flatten(), cfg.imag_horizon)
+            feats = imag["features"]
+            reward, cont_logit = agent.world_model.heads(feats[1:])
+            cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
+            discount = cfg.discount * cont
+            target = losses.lambda_return(reward, agent.slow_critic(feats), discount, cfg.lambda_)
+            weight = torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0).cumprod(0).detach()
+            (d_value,) = torch.autograd.grad((weight * target).mean(), log_scale, retain_graph=True)
+            (d_entropy,) = torch.autograd.grad((weight * imag["entropy"]).mean(), log_scale)
+            with torch.no_grad():
+                std = actor(feats[0].detach()).stddev.mean()
+            print(f"d objective / d log std {float(d_value):+.4f}, d entropy / d log std {float(d_entropy):.3f}: "
+                  f"the bonus holds the std at entropy weight {-float(d_value) / float(d_entropy):.1e} "
+                  f"(configured {cfg.actor_entropy:.0e}); mean std {float(std):.3f}")
+    finally:
+        agent.actor = actor
+
+
+def pink_noise(rng: np.random.Generator, steps: int, dims: int) -> np.ndarray:
+    """(steps, dims) Gaussian 1/f noise, unit std per dimension (power spectrum ~ 1/f)."""
+    white = rng.normal(size=(dims, steps))
+    freq = np.fft.rfftfreq(steps)
+    freq[0] = freq[1]
+    x = np.fft.irfft(np.fft.rfft(white) / np.sqrt(freq), n=steps)
+    return (x / x.std(1, keepdims=True)).T
+
+
+@torch.no_grad()
+def noise_coverage(agent, env_id: str, sigmas: list[float], episodes: int = 6) -> None:
+    env = gym.make(env_id)
+    print("| noise std | frames | < 2 cm | < 4 cm | < 6 cm | mean return |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for sigma in sigmas:
+        rng = np.random.default_rng(1)
+        dist, returns = [], []
+        for e in range(episodes):
+            obs, info = env.reset(seed=100 + e)
+            steps = env.spec.max_episode_steps or 200
+            noise = pink_noise(rng, steps, agent.action_dim)
+            state, first, ret = None, True, 0.0
+            for t in range(steps):
+                action, state = agent.act_numpy(obs, first, state, explore=False)
+                first = False
+                obs, reward, terminated, truncated, info = env.step(np.clip(action + sigma * noise[t], -1, 1)
+                                                                    .astype(np.float32))
+                ret += reward
+                dist.append(np.linalg.norm(obs[C.OBS_EE_POS] - np.asarray(info[C.INFO_GOAL_POS])))
+                if terminated or truncated:
+                    break
+            returns.append(ret)
+        d = np.array(dist)
+        print(f"| {sigma:g} | {len(d)} | {np.mean(d < 0.02):.1%} | {np.mean(d < 0.04):.1%} | {np.mean(d < 0.06):.1%} | "
+              f"{np.mean(returns):.1f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=pathlib.Path)
+    ap.add_argument("datasets", nargs="+")
+    ap.add_argument("--noise-sigmas", type=float, nargs="*", default=[])
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    agent, ckpt = load_agent(args.run_dir)
+    agent.eval()
+    cfg = ckpt["config"]
+    print(f"checkpoint {ckpt['_file']}")
+    replay = Replay.load(args.run_dir / REPLAY_DIR, ckpt["replay"], agent.action_dim)
+    print("\n## 1. replay coverage")
+    replay_coverage(replay)
+    print("\n## 2. reward head and critic by EE-goal distance (posterior states of the datasets)")
+    value_by_distance(agent, args.datasets)
+    print("\n## 3. action conditioning (the datasets' first episodes)")
+    action_conditioning(agent, args.datasets)
+    print("\n## 4. exploration pressure (imagined rollouts from replay batches)")
+    exploration_pressure(agent, replay, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"])
+    if args.noise_sigmas:
+        print("\n## 5. pink action noise on the policy's mean, real env")
+        noise_coverage(agent, ckpt["meta"]["env"], args.noise_sigmas)
+
+
+if __name__ == "__main__":
+    main()
