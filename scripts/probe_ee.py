@@ -17,8 +17,9 @@ to its error on the posterior states of the same frames.
 
 Caveat: this push table is not a reliable reading of the dynamics. It gives a wrong-signed displacement on every
 axis for models whose prior demonstrably uses the action with the right sign: negating the recorded actions raises
-their KL(q || p), see ``scripts/diagnose_stall.py`` section 3. Most-likely-z~ rollouts under constant +-1 actions
-are not the states imagination visits. Prefer that KL check for "does the model use action axis k?".
+their KL(q || p), see ``scripts/diagnose_stall.py`` section 3. Sampling z~ instead of taking its mode gives the
+same wrong signs, so the cause is not the mode. Constant +-1 actions held for K steps do not occur in the random
+prefill data. Prefer the KL check for "does the model use action axis k?".
 
     simreal collect --env simreal/Reach-sim-v0 --policy expert --episodes 20 --out runs/probe_expert
     python3 scripts/probe_ee.py runs/learn_cpu_reach6 runs/probe_expert [more datasets ...]
