@@ -43,7 +43,6 @@ from probe_ee import episode_features  # noqa: E402  (sibling script)
 import simreal.sim  # noqa: E402,F401  (registers the envs)
 from simreal import constants as C  # noqa: E402
 from simreal.data import EpisodeDataset  # noqa: E402
-from simreal.models import losses  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
@@ -136,6 +135,9 @@ class _StdScaled(nn.Module):
 
 def exploration_pressure(agent, replay: Replay, batch: int, seq_len: int, repeats: int = 3) -> None:
     cfg = agent.ac_cfg
+    if cfg.actor_grad != "dynamics":
+        print(f"skipped: actor_grad={cfg.actor_grad!r}; the lambda-return has a std gradient only through the dynamics")
+        return
     actor = agent.actor
     log_scale = torch.zeros((), requires_grad=True)
     agent.actor = _StdScaled(actor, log_scale)
@@ -146,11 +148,7 @@ def exploration_pressure(agent, replay: Replay, batch: int, seq_len: int, repeat
                 _, post, _ = agent.world_model.loss(data)
             imag = agent.imagine(post.detach().flatten(), cfg.imag_horizon)
             feats = imag["features"]
-            reward, cont_logit = agent.world_model.heads(feats[1:])
-            cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
-            discount = cfg.discount * cont
-            target = losses.lambda_return(reward, agent.slow_critic(feats), discount, cfg.lambda_)
-            weight = torch.cat([torch.ones_like(discount[:1]), discount[:-1]], 0).cumprod(0).detach()
+            _, _, target, weight = agent.imagined_targets(feats)  # every start state weighted
             (d_value,) = torch.autograd.grad((weight * target).mean(), log_scale, retain_graph=True)
             (d_entropy,) = torch.autograd.grad((weight * imag["entropy"]).mean(), log_scale)
             with torch.no_grad():

@@ -140,6 +140,29 @@ class DreamerAgent(Agent):
         return {"features": torch.stack(feats, 0), "log_prob": torch.stack(log_probs, 0),
                 "entropy": torch.stack(entropies, 0)}
 
+    def imagined_targets(self, feats: torch.Tensor, is_terminal: torch.Tensor | None = None,
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Rewards (eq. (4)), slow-critic values, lambda-returns (eq. (8)) and loss weights of an imagined rollout.
+
+        feats: (H+1, N, F) imagined features. Returns reward (H, N), slow value (H+1, N), V_lambda (H, N) and
+        the cumulative imagined discount (H, N, no gradient; zero where the start state was terminal). With
+        ``actor_grad='dynamics'`` the first three carry gradients to ``feats``.
+        """
+        cfg = self.ac_cfg
+        N = feats.shape[1]
+        with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
+            reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
+            cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
+            discount = cfg.discount * cont  # (H, N)
+            slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
+        target = losses.lambda_return(reward, slow_value, discount, cfg.lambda_)  # (H, N), eq. (8)
+        with torch.no_grad():
+            start_cont = torch.ones_like(discount[:1])
+            if is_terminal is not None:
+                start_cont = (~is_terminal.reshape(1, N)).to(discount.dtype)
+            weight = torch.cat([start_cont, discount[:-1]], 0).cumprod(0)  # (H, N)
+        return reward, slow_value, target, weight
+
     def update_behavior(self, post: RSSMState, is_terminal: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Eqs. (7)-(10) on imagined rollouts of length H from every posterior state of the batch.
 
@@ -155,23 +178,12 @@ class DreamerAgent(Agent):
         and none of the critic's long-horizon information.
         """
         cfg = self.ac_cfg
-        through_dynamics = cfg.actor_grad == "dynamics"
         start = post.detach().flatten()  # (N = B*T, ...)
         imag = self.imagine(start, cfg.imag_horizon)
         feats = imag["features"]  # (H+1, N, F)
         H, N = feats.shape[0] - 1, feats.shape[1]
         check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
-        with torch.set_grad_enabled(through_dynamics):
-            reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
-            cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
-            discount = cfg.discount * cont  # (H, N)
-            slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
-        target = losses.lambda_return(reward, slow_value, discount, cfg.lambda_)  # (H, N), eq. (8)
-        with torch.no_grad():
-            start_cont = torch.ones_like(discount[:1])
-            if is_terminal is not None:
-                start_cont = (~is_terminal.reshape(1, N)).to(discount.dtype)
-            weight = torch.cat([start_cont, discount[:-1]], 0).cumprod(0)  # (H, N)
+        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal)
         metrics: dict[str, torch.Tensor] = {}
         if "actor" in self.optimizers:
             a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
