@@ -20,6 +20,11 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py                     # all presets, torch's default threads
     python benchmarks/train.py --presets cpu paper --threads 2 --repeats 5
     python benchmarks/train.py --presets cpu --no-retain-memory   # glibc's default malloc (page faults)
+    python benchmarks/train.py --presets cpu --set behavior.intrinsic_scale=0.05   # with config overrides
+
+With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
+only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``), so its column is
+then a baseline for the default update, not for the overridden one.
 
 Like ``simreal train``, the benchmark first makes glibc keep freed memory
 (models/cpu_memory.py); both versions run under that setting.
@@ -41,7 +46,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from simreal.models import losses
 from simreal.models.agents import make_agent
-from simreal.models.config import get_preset
+from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
 from simreal.models.dreamer import DreamerAgent
 from simreal.models.nets import preprocess_images
@@ -256,8 +261,9 @@ def print_row(r: dict) -> None:
           f"{r['naive_s'] / r['fast_s']:>8.2f}", flush=True)
 
 
-def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3) -> list[dict]:
-    cfg = get_preset(preset)
+def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
+                 ) -> list[dict]:
+    cfg = apply_overrides(get_preset(preset), overrides)
     B, T = cfg.loop.batch_size, cfg.loop.seq_len
     torch.manual_seed(0)
     fast = make_agent("daydreaming", cfg, action_dim)
@@ -306,6 +312,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     parser.add_argument("--no-retain-memory", action="store_true",
                         help="leave glibc's malloc as it is (mmap + trim: large tensors page-fault on every update)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="config overrides, as for simreal train --set")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
@@ -315,11 +323,13 @@ def main() -> None:
     rate = matmul_rate_flops()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
           f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s; freed memory retained (mallopt): {retained}")
+    if args.set:
+        print(f"config overrides: {' '.join(args.set)}")
     print(HEADER)
     print("-" * len(HEADER))
     rows = []
     for preset in args.presets:
-        rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0)
+        rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set))
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")

@@ -4,7 +4,10 @@
 
 Reads each RUN_DIR/metrics.jsonl (written by ``simreal train``) and draws eval/return
 (mean of the evaluation episodes at each evaluation) and the training episodes' returns,
-one colour per run; wall-clock minutes count from the run's first logged metric.
+one colour per run; wall-clock minutes count from the run's first logged metric. A run that was stopped and
+resumed (``simreal train`` on the same run dir) has a pause in its metrics: gaps between consecutive metrics longer
+than ``--pause-s`` (default 300 s; an update logs every few seconds, an evaluation takes ~10 s) are taken out of
+the time axis, so the minutes are minutes of training.
 """
 
 from __future__ import annotations
@@ -19,12 +22,27 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def training_minutes(times_s: list[float], pause_s: float) -> list[float]:
+    """Minutes since the first time, with every gap longer than ``pause_s`` between consecutive times removed."""
+    order = sorted(range(len(times_s)), key=times_s.__getitem__)
+    out = [0.0] * len(times_s)
+    elapsed_s, previous = 0.0, None
+    for i in order:
+        if previous is not None:
+            gap = times_s[i] - previous
+            elapsed_s += gap if gap <= pause_s else 0.0
+        out[i], previous = elapsed_s / 60.0, times_s[i]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", type=pathlib.Path, nargs="+", help="RUN_DIR [RUN_DIR ...] OUT.png")
     parser.add_argument("--random-return", type=float, default=None, help="draw the random policy's return")
     parser.add_argument("--target", type=float, default=150.0, help="draw the target return (paper Table I level)")
     parser.add_argument("--labels", nargs="*", default=None, help="one label per run (default: the run dirs)")
+    parser.add_argument("--pause-s", type=float, default=300.0,
+                        help="gaps between metrics longer than this (a stopped and resumed run) leave the time axis")
     args = parser.parse_args()
     if len(args.paths) < 2:
         raise SystemExit("expected RUN_DIR [RUN_DIR ...] OUT.png")
@@ -40,16 +58,18 @@ def main() -> None:
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
         if not rows:
             raise SystemExit(f"{metrics}: no metrics yet")
-        t0 = min(r["time_s"] for r in rows if "time_s" in r)
+        rows = [r for r in rows if "time_s" in r]
+        for r, minutes in zip(rows, training_minutes([r["time_s"] for r in rows], args.pause_s)):
+            r["minutes"] = minutes
         evals = [r for r in rows if "eval/return" in r]
         train = [r for r in rows if "episode/return" in r and not r.get("episode/prefill")]
         color = f"C{i}"
-        for ax, key in ((axes[0], "step"), (axes[1], "time_s")):
-            conv = (lambda r: r["step"]) if key == "step" else (lambda r, t0=t0: (r["time_s"] - t0) / 60.0)
+        for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
+            conv = (lambda r: r["step"]) if key == "step" else (lambda r: r["minutes"])
             ax.plot([conv(r) for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
             ax.plot([conv(r) for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
                     label=f"{name}: eval (mean of 3); dots: train episodes")
-    for ax, label in ((axes[0], "env steps"), (axes[1], "wall-clock minutes")):
+    for ax, label in ((axes[0], "env steps"), (axes[1], "minutes of training (wall clock)")):
         if args.random_return is not None:
             ax.axhline(args.random_return, color="gray", ls="--", label="random policy")
         ax.axhline(args.target, color="green", ls=":", label=f"target {args.target:g}")

@@ -453,6 +453,87 @@ def test_first_updates_are_deterministic_given_a_seed(name):
     assert any(not torch.equal(other.state_dict()[k], sd_a[k]) for k in sd_a if sd_a[k].is_floating_point())
 
 
+# ----- exploration ensemble (models/explore.py) ----------------------------------------------------------------------
+
+def _cluster_posterior(centre: float, B: int = 8, T: int = 6, seed: int = 0):
+    """Posterior-shaped sequences: deter near ``centre``; stoch at t + 1 a fixed smooth function of deter at t."""
+    from simreal.models.rssm import RSSMState
+
+    g = torch.Generator().manual_seed(seed)
+    deter = centre + 0.1 * torch.randn(B, T, 6, generator=g)
+    stoch = torch.zeros(B, T, 4)
+    stoch[:, 1:] = torch.tanh(3.0 * deter[:, :-1, :4])
+    return RSSMState(deter, stoch)
+
+
+def test_disagreement_is_larger_away_from_the_training_data():
+    from simreal.models.explore import Disagreement
+
+    torch.manual_seed(0)
+    ens = Disagreement(feature_dim=10, target_dim=4, models=5, units=32)
+    opt = torch.optim.Adam(ens.parameters(), lr=3e-3)
+    is_first = torch.zeros(8, 6, dtype=torch.bool)
+    first_loss = None
+    for step in range(300):
+        loss = ens.loss(_cluster_posterior(0.0, seed=step), is_first)
+        first_loss = first_loss if first_loss is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.1 * first_loss
+    seen = _cluster_posterior(0.0, seed=999).features()
+    unseen = _cluster_posterior(3.0, seed=999).features()
+    r_seen, r_unseen = ens.intrinsic_reward(seen).mean(), ens.intrinsic_reward(unseen).mean()
+    assert float(r_unseen) > 5.0 * float(r_seen), (float(r_seen), float(r_unseen))
+    # the running mean starts at the first batch's mean and normalises it to 1
+    normed = ens.intrinsic_reward(seen, update_norm=True)
+    torch.testing.assert_close(normed.mean(), torch.tensor(1.0))
+
+
+def test_disagreement_loss_matches_hand_computation_and_skips_episode_starts():
+    from simreal.models.explore import Disagreement
+
+    torch.manual_seed(0)
+    ens = Disagreement(feature_dim=10, target_dim=4, models=3, units=8)
+    post = _cluster_posterior(0.0, B=2, T=5)
+    is_first = torch.zeros(2, 5, dtype=torch.bool)
+    is_first[1, 3] = True  # the pair (2, 3) of sequence 1 crosses an episode boundary
+    post.stoch[1, 3] = 100.0  # an unpredictable target that must not count
+    feats = post.features()
+    errors = []
+    for b in range(2):
+        for t in range(4):
+            if b == 1 and t == 2:
+                continue
+            pred = ens(feats[b, t])  # (K, O)
+            errors.append((pred - post.stoch[b, t + 1]).square().mean(-1))  # (K,)
+    expected = torch.stack(errors).mean(0).sum()
+    torch.testing.assert_close(ens.loss(post, is_first), expected)
+    assert ens(feats).shape == (3, 2, 5, 4)
+    # before any normalisation update the reward is the raw spread: population std over members, mean over dims
+    torch.testing.assert_close(ens.intrinsic_reward(feats), ens(feats).std(0, unbiased=False).mean(-1).detach())
+
+
+def test_exploration_bonus_enters_the_imagined_reward_only_when_enabled():
+    torch.manual_seed(0)
+    plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
+    assert plain.explorer is None and "explore" not in plain.optimizers
+    cfg = get_preset("smoke")
+    cfg.behavior.intrinsic_scale = 2.0
+    torch.manual_seed(0)
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    post, _ = agent.update_world_model(seq_batch())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.explorer.parameters())
+    plain.load_state_dict({k: v for k, v in agent.state_dict().items() if not k.startswith("explorer.")})
+    feats = agent.imagine(post.flatten(), 3)["features"].detach()
+    with torch.no_grad():
+        reward, _, _, _ = agent.imagined_targets(feats)
+        reward_plain, _, _, _ = plain.imagined_targets(feats)
+        bonus = agent.explorer.intrinsic_reward(feats[1:])
+    torch.testing.assert_close(reward, reward_plain + 2.0 * bonus)
+    assert float(bonus.min()) > 0.0
+
+
 # ----- save / load ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", AGENTS)

@@ -131,6 +131,21 @@ def test_init_from_pretrained_with_frozen_parts(tmp_path):
         run_train(smoke_args(tmp_path / "wrong", "dreamerv2", init=pre))
 
 
+def test_exploration_ensemble_trains_end_to_end_and_starts_fresh_on_init(tmp_path):
+    """behavior.intrinsic_scale > 0: the ensemble is trained, logged and checkpointed; a pretrained agent without
+    one initialises a run with one (the ensemble starts fresh), and the run then trains it."""
+    pre = tmp_path / "pretrained"
+    run_train(smoke_args(pre))
+    assert not any(k.startswith("explorer.") for k in load_checkpoint(pre)["model"])
+    run_dir = tmp_path / "explore"
+    run_train(smoke_args(run_dir, init=pre, set=("behavior.intrinsic_scale=0.5",)))
+    ckpt = load_checkpoint(run_dir)
+    assert "explore" in ckpt["optim"]
+    assert float(ckpt["model"]["explorer.reward_mean"]) > 0.0
+    logged = {k for record in read_metrics(run_dir) for k in record}
+    assert {"explore/loss", "explore/disagreement"} <= logged
+
+
 def test_evaluate_prints_the_paper_table_and_records_a_dataset(tmp_path, capsys):
     run_dir = tmp_path / "run"
     run_train(smoke_args(run_dir))

@@ -148,10 +148,22 @@ class BehaviorConfig:
     """Adam learning rate of the actor."""
     critic_lr: float = 1e-4
     """Adam learning rate of the critic."""
+    intrinsic_scale: float = 0.0
+    """Weight of the Plan2Explore disagreement bonus (models/explore.py, normalised to mean 1) added to the imagined
+    reward of eq. (4) during training; 0 disables it and builds no ensemble (not in the paper)."""
+    disagreement_models: int = 4
+    """Members of the disagreement ensemble (used only when intrinsic_scale > 0)."""
+    disagreement_units: int = 64
+    """Hidden width of each ensemble member (one hidden ELU layer)."""
+    disagreement_lr: float = 3e-4
+    """Adam learning rate of the ensemble."""
 
     def __post_init__(self) -> None:
-        _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std")
-        _non_negative(self, "actor_entropy")
+        _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std",
+                  "disagreement_units", "disagreement_lr")
+        _non_negative(self, "actor_entropy", "intrinsic_scale")
+        if self.disagreement_models < 2:
+            raise ValueError(f"BehaviorConfig.disagreement_models must be >= 2, got {self.disagreement_models=}")
         _unit_interval(self, "discount", "lambda_")
         if self.actor_grad not in ("reinforce", "dynamics"):
             raise ValueError(f"BehaviorConfig.actor_grad must be 'reinforce' or 'dynamics', got {self.actor_grad=}")

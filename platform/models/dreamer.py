@@ -12,6 +12,7 @@ from simreal.constants import OBS_IMAGE
 from . import losses
 from .agent_base import Agent, _clip_and_step
 from .config import BehaviorConfig, WorldModelConfig
+from .explore import Disagreement
 from .nets import check_shape, mlp
 from .rssm import RSSMState
 from .world_model import Representation, WorldModel
@@ -61,10 +62,17 @@ class DreamerAgent(Agent):
                            ac_cfg.actor_max_std)
         self.critic = Critic(feat, wm_cfg.mlp_units, wm_cfg.mlp_layers)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.explorer: Disagreement | None = None
+        if ac_cfg.intrinsic_scale > 0.0:
+            self.explorer = Disagreement(feat, self.world_model.rssm.stoch_dim, ac_cfg.disagreement_models,
+                                         ac_cfg.disagreement_units)
         self._build_optimizers()
 
     def parts(self) -> dict[str, list[nn.Module]]:
-        return {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}
+        out = {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}
+        if self.explorer is not None:
+            out["explore"] = [self.explorer]
+        return out
 
     def _build_optimizers(self) -> None:
         def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
@@ -73,10 +81,12 @@ class DreamerAgent(Agent):
         self._wm_params = self.world_model.trainable_parameters()
         self._actor_params = [p for p in self.actor.parameters() if p.requires_grad]
         self._critic_params = [p for p in self.critic.parameters() if p.requires_grad]
+        self._explore_params = [p for p in self.explorer.parameters() if p.requires_grad] if self.explorer else []
         self.optimizers = {}
         for key, params, lr in (("world_model", self._wm_params, self.wm_cfg.lr),
                                 ("actor", self._actor_params, self.ac_cfg.actor_lr),
-                                ("critic", self._critic_params, self.ac_cfg.critic_lr)):
+                                ("critic", self._critic_params, self.ac_cfg.critic_lr),
+                                ("explore", self._explore_params, self.ac_cfg.disagreement_lr)):
             if params:
                 self.optimizers[key] = adam(params, lr)
 
@@ -114,6 +124,13 @@ class DreamerAgent(Agent):
             metrics["wm/grad_norm"] = _clip_and_step(opt, self._wm_params, self.wm_cfg.grad_clip_norm)
             self.world_model.update_momentum()
         self._last_post = post.detach()
+        if "explore" in self.optimizers:
+            e_loss = self.explorer.loss(self._last_post, batch["is_first"])
+            opt = self.optimizers["explore"]
+            opt.zero_grad(set_to_none=True)
+            e_loss.backward()
+            metrics["explore/grad_norm"] = _clip_and_step(opt, self._explore_params, self.wm_cfg.grad_clip_norm)
+            metrics["explore/loss"] = e_loss.detach()
         return self._last_post, metrics
 
     def imagine(self, start: RSSMState, horizon: int) -> dict[str, torch.Tensor]:
@@ -141,17 +158,21 @@ class DreamerAgent(Agent):
                 "entropy": torch.stack(entropies, 0)}
 
     def imagined_targets(self, feats: torch.Tensor, is_terminal: torch.Tensor | None = None,
-                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                         update_norm: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Rewards (eq. (4)), slow-critic values, lambda-returns (eq. (8)) and loss weights of an imagined rollout.
 
         feats: (H+1, N, F) imagined features. Returns reward (H, N), slow value (H+1, N), V_lambda (H, N) and
         the cumulative imagined discount (H, N, no gradient; zero where the start state was terminal). With
-        ``actor_grad='dynamics'`` the first three carry gradients to ``feats``.
+        ``actor_grad='dynamics'`` the first three carry gradients to ``feats``. With an exploration ensemble
+        (``intrinsic_scale > 0``) the reward includes ``intrinsic_scale`` times its normalised disagreement
+        (no gradient; ``update_norm`` updates the running mean it is normalised by).
         """
         cfg = self.ac_cfg
         N = feats.shape[1]
         with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
+            if self.explorer is not None:
+                reward = reward + cfg.intrinsic_scale * self.explorer.intrinsic_reward(feats[1:].detach(), update_norm)
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
             slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
@@ -183,7 +204,7 @@ class DreamerAgent(Agent):
         feats = imag["features"]  # (H+1, N, F)
         H, N = feats.shape[0] - 1, feats.shape[1]
         check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
-        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal)
+        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal, update_norm=True)
         metrics: dict[str, torch.Tensor] = {}
         if "actor" in self.optimizers:
             a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
@@ -208,6 +229,8 @@ class DreamerAgent(Agent):
         if int(self.update_count) % cfg.slow_critic_every == 0:
             self.slow_critic.load_state_dict(self.critic.state_dict())
         metrics["actor/entropy"] = imag["entropy"].mean().detach()
-        metrics["actor/imag_reward"] = reward.mean().detach()
+        metrics["actor/imag_reward"] = reward.mean().detach()  # includes the exploration bonus, if any
+        if self.explorer is not None:
+            metrics["explore/disagreement"] = self.explorer.reward_mean.clone()
         metrics["actor/lambda_return"] = target.mean().detach()
         return metrics

@@ -140,8 +140,13 @@ def load_agent_weights(agent: Agent, path: Path, camera: dict[str, Any] | None =
     if ckpt.get("agent") != agent.name:
         raise ValueError(f"init checkpoint {path} holds a {ckpt.get('agent')!r} agent, this run trains {agent.name!r}")
     check_same_camera(ckpt.get("meta", {}).get("camera"), camera, f"init checkpoint {path}", env_id)
+    # The exploration ensemble (models/explore.py) belongs to a run, not to the pretrained agent: one missing from
+    # the checkpoint starts fresh, and one this run does not build is dropped.
+    own = agent.state_dict()
+    state = {k: v for k, v in ckpt["model"].items() if not k.startswith("explorer.") or k in own}
+    state.update({k: v for k, v in own.items() if k.startswith("explorer.") and k not in state})
     try:
-        agent.load_state_dict(ckpt["model"])
+        agent.load_state_dict(state)
     except RuntimeError as exc:
         first = str(exc).splitlines()[0:3]
         raise ValueError(f"init checkpoint {path} does not match the agent's sizes (preset?): {' '.join(first)}") from None
