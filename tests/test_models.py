@@ -480,7 +480,7 @@ def test_disagreement_is_larger_away_from_the_training_data():
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < 0.1 * first_loss
+    assert float(loss.detach()) < 0.1 * first_loss
     seen = _cluster_posterior(0.0, seed=999).features()
     unseen = _cluster_posterior(3.0, seed=999).features()
     r_seen, r_unseen = ens.intrinsic_reward(seen).mean(), ens.intrinsic_reward(unseen).mean()
