@@ -80,8 +80,8 @@ class Disagreement(nn.Module):
         dimensions, divided by its running mean (updated with this batch's mean when ``update_norm``).
 
         No gradient: with ``actor_grad='dynamics'`` the actor sees the bonus through the critic, which learns
-        the bonus-inclusive lambda-returns (differentiating the ensemble too would double the imagination's
-        cost on the cpu preset).
+        the bonus-inclusive lambda-returns (differentiating the ensemble too would add its backward, about
+        5 GFLOP, to the cpu preset's ~37 GFLOP update; not measured).
         """
         pred = self(features)  # (K, ..., O)
         # The spread by hand: torch's std over the leading (member) dim was ~15x slower than these three passes.
