@@ -691,7 +691,10 @@ def test_config_validation_names_the_field():
     for bad, message in (("world_model.reward_loss_scale=abc", "expected a float"), ("foo.x=1", "unknown section"),
                          ("loop.nope=2", "no field 'nope'"), ("loop", "section.field=value"),
                          ("loop.batch_size=-1", "batch_size must be > 0"),
-                         ("behavior.actor_grad=sideways", "actor_grad")):
+                         ("behavior.actor_grad=sideways", "actor_grad"),
+                         ("behavior.intrinsic_scale=-0.1", "intrinsic_scale must be >= 0"),
+                         ("behavior.disagreement_models=1", "disagreement_models must be >= 2"),
+                         ("behavior.disagreement_units=0", "disagreement_units must be > 0")):
         with pytest.raises(ValueError, match=message):
             config_mod.apply_overrides(cfg, [bad])
     bad = cfg.to_dict()

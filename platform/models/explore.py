@@ -16,8 +16,6 @@ Shapes are batch-major like the rest of simreal.models: features (..., F), predi
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -92,5 +90,4 @@ class Disagreement(nn.Module):
                 self.reward_mean.copy_(batch_mean)
             else:
                 self.reward_mean.lerp_(batch_mean, 1.0 - self.norm_momentum)
-        scale = float(self.reward_mean)
-        return raw / scale if scale > 0.0 and math.isfinite(scale) else raw
+        return raw / self.reward_mean if float(self.reward_mean) > 0.0 else raw
