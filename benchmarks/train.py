@@ -21,6 +21,12 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py --presets cpu paper --threads 2 --repeats 5
     python benchmarks/train.py --presets cpu --no-retain-memory   # glibc's default malloc (page faults)
     python benchmarks/train.py --presets cpu --set behavior.intrinsic_scale=0.05   # with config overrides
+    python benchmarks/train.py --presets cpu --threads 2 --breakdown   # plus where the world-model time goes
+
+``--breakdown`` adds, per preset, a second table: the world-model update split into its measured parts (the
+crop, the online encoder's forward + backward, the momentum encoder, the RSSM filter's forward + backward, and
+the rest), and every encoder conv's forward, input-gradient, weight-gradient and bias-gradient rates against the
+matmul rate, so that the gap between ``ours`` and the floor can be traced to the ops that make it.
 
 With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
 only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``), so its column is
@@ -49,7 +55,7 @@ from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
 from simreal.models.dreamer import DreamerAgent
-from simreal.models.nets import preprocess_images
+from simreal.models.nets import preprocess_images, random_crop
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
@@ -305,6 +311,84 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     return rows
 
 
+def _median_s(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
+                    ) -> None:
+    """Print where one world-model update's time goes (parts, then every encoder conv) against the floor."""
+    cfg = apply_overrides(get_preset(preset), overrides)
+    B, T = cfg.loop.batch_size, cfg.loop.seq_len
+    torch.manual_seed(0)
+    agent = make_agent("daydreaming", cfg, action_dim)
+    wm = agent.world_model
+    batch = synthetic_batch(B, T, action_dim)
+    flat_u8 = batch["image"].flatten(0, 1)
+    pad = cfg.world_model.crop_pad_px
+    view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, pad, views=2))
+    embed = wm.encoder(view_online).detach().unflatten(0, (B, T)).requires_grad_(True)
+
+    def online_encoder() -> None:
+        wm.encoder(view_online).sum().backward()
+
+    def momentum_encoder() -> None:
+        with torch.no_grad():
+            wm.momentum_encoder(view_momentum)
+
+    def rssm_filter() -> None:
+        post, post_logits, prior_logits = wm.rssm.observe(embed, batch["action"], batch["is_first"])
+        (post.features().sum() + post_logits.sum() + prior_logits.sum()).backward()
+
+    parts = [("crop + preprocess", lambda: [preprocess_images(v) for v in random_crop(flat_u8, pad, views=2)]),
+             ("online encoder fwd+bwd", online_encoder), ("momentum encoder fwd", momentum_encoder),
+             ("RSSM filter fwd+bwd", rssm_filter)]
+    total_flops = count_flops(lambda: agent.update_world_model(batch))
+    total_s = _median_s(lambda: agent.update_world_model(batch), repeats)
+    print(f"\n{preset}: world-model update, {B}x{T}: {total_s * 1e3:.1f} ms, floor {total_flops / rate * 1e3:.1f} ms "
+          f"({total_flops / 1e9:.2f} GFLOP at the {rate / 1e9:.1f} GFLOP/s matmul rate)")
+    print(f"  {'part':<26} {'ms':>8} {'share':>6} {'GFLOP':>7} {'GF/s':>6} {'floor ms':>8}")
+    rest_s, rest_flops = total_s, total_flops
+    for name, fn in parts:
+        flops, seconds = count_flops(fn), _median_s(fn, repeats)
+        rest_s, rest_flops = rest_s - seconds, rest_flops - flops
+        print(f"  {name:<26} {seconds * 1e3:>8.1f} {seconds / total_s:>6.0%} {flops / 1e9:>7.2f} "
+              f"{flops / seconds / 1e9:>6.1f} {flops / rate * 1e3:>8.1f}")
+    print(f"  {'rest (heads, losses, Adam)':<26} {rest_s * 1e3:>8.1f} {rest_s / total_s:>6.0%} {rest_flops / 1e9:>7.2f} "
+          f"{rest_flops / max(rest_s, 1e-9) / 1e9:>6.1f} {rest_flops / rate * 1e3:>8.1f}")
+    print("  (rest: the update's total less the parts above: reward head, InfoNCE, KL, their backward, Adam, the EMA)")
+    print(f"  {'encoder conv':<26} {'fwd GF/s':>9} {'d input':>8} {'d weight':>9} {'d bias ms':>9}  (GF/s; "
+          f"the matmul rate is {rate / 1e9:.1f})")
+    x = view_online
+    convs = [m for m in wm.encoder.net if isinstance(m, torch.nn.Conv2d)]
+    for i, conv in enumerate(convs):
+        y = conv(x).detach()
+        grad = torch.randn_like(y)
+        flops = count_flops(lambda: conv(x))
+        args = (conv.stride, conv.padding, conv.dilation, False, [0, 0], conv.groups)
+        w = conv.weight.detach()
+
+        def backward(mask: list[bool]) -> Callable[[], object]:
+            return lambda: torch.ops.aten.convolution_backward(grad, x, w, [w.shape[0]], *args, mask)
+
+        fwd_s = _median_s(lambda: F.conv2d(x, w, conv.bias, conv.stride), repeats)
+        din_s = _median_s(backward([True, False, False]), repeats)
+        dw_s = _median_s(backward([False, True, False]), repeats)
+        dwb_s = _median_s(backward([False, True, True]), repeats)
+        name = f"{i + 1}: {conv.in_channels}->{conv.out_channels}, out {y.shape[-1]}x{y.shape[-1]}"
+        print(f"  {name:<26} {flops / fwd_s / 1e9:>9.1f} {flops / din_s / 1e9:>8.1f} {flops / dw_s / 1e9:>9.1f} "
+              f"{(dwb_s - dw_s) * 1e3:>9.1f}")
+        x = F.elu(y)
+    print("  (the first conv's input gradient is never computed in training: images need none)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", nargs="+", default=["smoke", "cpu", "paper"])
@@ -314,6 +398,8 @@ def main() -> None:
                         help="leave glibc's malloc as it is (mmap + trim: large tensors page-fault on every update)")
     parser.add_argument("--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE",
                         help="config overrides, as for simreal train --set")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also split each preset's world-model update into parts and encoder convs")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
@@ -333,6 +419,9 @@ def main() -> None:
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")
+    if args.breakdown:
+        for preset in args.presets:
+            bench_breakdown(preset, args.repeats, rate, overrides=tuple(args.set))
 
 
 if __name__ == "__main__":
