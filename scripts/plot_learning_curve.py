@@ -1,8 +1,9 @@
 """Plot a training run's evaluation return against env steps and wall-clock minutes.
 
-    python3 scripts/plot_learning_curve.py RUN_DIR [RUN_DIR ...] OUT.png [--random-return R]
+    python3 scripts/plot_learning_curve.py RUN [RUN ...] OUT.png [--random-return R]
 
-Reads each RUN_DIR/metrics.jsonl (written by ``simreal train``) and draws eval/return
+Each RUN is a run dir (its metrics.jsonl, written by ``simreal train``) or a metrics file itself, e.g. the
+``studies/learning/*.metrics.jsonl`` kept from runs whose dirs are gone. Draws eval/return
 (mean of the evaluation episodes at each evaluation) and the training episodes' returns,
 one colour per run; wall-clock minutes count from the run's first logged metric. A run that was stopped and
 resumed (``simreal train`` on the same run dir) has a pause in its metrics: gaps between consecutive metrics longer
@@ -35,9 +36,17 @@ def training_minutes(times_s: list[float], pause_s: float) -> list[float]:
     return out
 
 
+def metrics_file(run: pathlib.Path) -> pathlib.Path:
+    """RUN's metrics: RUN itself when it is a file, else RUN/metrics.jsonl; a clear error when there is none."""
+    path = run if run.is_file() else run / "metrics.jsonl"
+    if not path.is_file():
+        raise SystemExit(f"{run}: expected a simreal train run dir with metrics.jsonl, or a metrics .jsonl file")
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("paths", type=pathlib.Path, nargs="+", help="RUN_DIR [RUN_DIR ...] OUT.png")
+    parser.add_argument("paths", type=pathlib.Path, nargs="+", help="RUN [RUN ...] OUT.png (RUN: run dir or metrics file)")
     parser.add_argument("--random-return", type=float, default=None, help="draw the random policy's return")
     parser.add_argument("--target", type=float, default=150.0, help="draw the target return (paper Table I level)")
     parser.add_argument("--labels", nargs="*", default=None, help="one label per run (default: the run dirs)")
@@ -45,16 +54,14 @@ def main() -> None:
                         help="gaps between metrics longer than this (a stopped and resumed run) leave the time axis")
     args = parser.parse_args()
     if len(args.paths) < 2:
-        raise SystemExit("expected RUN_DIR [RUN_DIR ...] OUT.png")
+        raise SystemExit("expected RUN [RUN ...] OUT.png")
     run_dirs, out = args.paths[:-1], args.paths[-1]
     labels = args.labels or [str(d) for d in run_dirs]
     if len(labels) != len(run_dirs):
         raise SystemExit(f"--labels: expected {len(run_dirs)} labels, got {len(labels)}")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, (run_dir, name) in enumerate(zip(run_dirs, labels)):
-        metrics = run_dir / "metrics.jsonl"
-        if not metrics.is_file():
-            raise SystemExit(f"{metrics}: no such file (not a simreal train run dir?)")
+        metrics = metrics_file(run_dir)
         rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
         if not rows:
             raise SystemExit(f"{metrics}: no metrics yet")
@@ -63,12 +70,13 @@ def main() -> None:
             r["minutes"] = minutes
         evals = [r for r in rows if "eval/return" in r]
         train = [r for r in rows if "episode/return" in r and not r.get("episode/prefill")]
-        color = f"C{i}"
+        # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
+        color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
         for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
             conv = (lambda r: r["step"]) if key == "step" else (lambda r: r["minutes"])
             ax.plot([conv(r) for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
             ax.plot([conv(r) for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
-                    label=f"{name}: eval (mean of 3); dots: train episodes")
+                    label=name)
     for ax, label in ((axes[0], "env steps"), (axes[1], "minutes of training (wall clock)")):
         if args.random_return is not None:
             ax.axhline(args.random_return, color="gray", ls="--", label="random policy")
@@ -76,9 +84,15 @@ def main() -> None:
         ax.set_xlabel(label)
         ax.set_ylabel("return")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle("DayDreaming, cpu preset, simreal/Reach-sim-v0")
-    fig.tight_layout()
+    # One legend below both panels, so that it hides no curve however many runs there are.
+    handles, names = axes[0].get_legend_handles_labels()
+    columns = 3
+    fig.legend(handles, names, loc="lower center", ncol=columns, fontsize=7, frameon=False)
+    fig.suptitle("DayDreaming, cpu preset, simreal/Reach-sim-v0 (lines: eval, mean of 3 episodes; dots: train episodes)",
+                 fontsize=10)
+    legend_rows = -(-len(names) // columns)
+    fig.set_size_inches(11, 4 + 0.16 * legend_rows)
+    fig.tight_layout(rect=(0, 0.16 * legend_rows / (4 + 0.16 * legend_rows) + 0.02, 1, 1))
     fig.savefig(out, dpi=100)
     print(f"wrote {out}")
 
