@@ -235,20 +235,26 @@ class Straightforward:
 
 # ----- measurement ----------------------------------------------------------------------------------------------------
 
-def timed_pair(fast_fn: Callable[[], object], naive_fn: Callable[[], object], repeats: int,
-               warmup: int = 2) -> tuple[float, float]:
-    """Median seconds of each function; repetitions alternate fast / naive so both see the same machine load,
+def median_seconds(fns: tuple[Callable[[], object], ...], repeats: int, warmup: int = 2) -> list[float]:
+    """Median seconds of each function; repetitions alternate between them so all see the same machine load,
     after ``warmup`` untimed calls of each (the first calls pay for oneDNN primitive creation and allocation)."""
     for _ in range(warmup):
-        fast_fn()
-        naive_fn()
-    fast_times, naive_times = [], []
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
-        for fn, times in ((fast_fn, fast_times), (naive_fn, naive_times)):
+        for fn, fn_times in zip(fns, times):
             t = time.perf_counter()
             fn()
-            times.append(time.perf_counter() - t)
-    return statistics.median(fast_times), statistics.median(naive_times)
+            fn_times.append(time.perf_counter() - t)
+    return [statistics.median(t) for t in times]
+
+
+def timed_pair(fast_fn: Callable[[], object], naive_fn: Callable[[], object], repeats: int,
+               warmup: int = 2) -> tuple[float, float]:
+    """Median seconds of the fast and the naive version, measured alternately (:func:`median_seconds`)."""
+    fast_s, naive_s = median_seconds((fast_fn, naive_fn), repeats, warmup)
+    return fast_s, naive_s
 
 
 def count_flops(fn: Callable[[], object]) -> int:
@@ -311,15 +317,8 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     return rows
 
 
-def _median_s(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+def _median_s(fn: Callable[[], object], repeats: int) -> float:
+    return median_seconds((fn,), repeats)[0]
 
 
 def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
@@ -378,7 +377,8 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
         def backward(mask: list[bool]) -> Callable[[], object]:
             return lambda: torch.ops.aten.convolution_backward(grad, x, w, [w.shape[0]], *args, mask)
 
-        fwd_s = _median_s(lambda: F.conv2d(x, w, conv.bias, conv.stride), repeats)
+        fwd_s = _median_s(lambda: F.conv2d(x, w, conv.bias, conv.stride, conv.padding, conv.dilation, conv.groups),
+                          repeats)
         din_s = _median_s(backward([True, False, False]), repeats)
         dw_s = _median_s(backward([False, True, False]), repeats)
         dwb_s = _median_s(backward([False, True, True]), repeats)

@@ -13,6 +13,7 @@ Stated tolerances, and what was measured when they were set (1/120 s physics, 12
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import subprocess
 import sys
@@ -286,11 +287,13 @@ def test_no_working_renderer_raises_one_clear_error(monkeypatch):
 
 def test_egl_renderer_when_available():
     """The EGL plugin path (Mesa llvmpipe here): a sensible image with the cube where the camera model says."""
+    # Skip only where no EGL library is installed at all (scripts/setup.sh installs Mesa's): with libEGL present, a
+    # failure to start the plugin is a real failure, not a reason to skip.
+    if ctypes.util.find_library("EGL") is None:
+        pytest.skip("no libEGL on this machine (scripts/setup.sh installs libegl1 libegl-mesa0); renderer='auto' then "
+                    "falls back to TinyRenderer, and the failure message is tested above")
     bridge = PyBulletBridge(tasks.POSITION, renderer="egl")
-    try:
-        bridge.connect()
-    except RuntimeError as e:
-        pytest.skip(f"PyBullet's EGL plugin cannot start on this machine (renderer='auto' falls back to TinyRenderer; the failure message is tested above): {e}")
+    bridge.connect()
     with bridge:
         bridge.reset_scene(_state(tasks.POSITION, 0))
         img = bridge.get_observation()[OBS_IMAGE]
