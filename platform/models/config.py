@@ -7,8 +7,8 @@ Three presets, built by :func:`get_preset`:
     short prefill episodes. One end-to-end run takes seconds on one CPU core.
 ``cpu``
     For a 2-core CPU: the paper's protocol shape (prefill, pretraining, N
-    updates per episode) at reduced widths, batch and update counts; a run is
-    tens of minutes.
+    updates per episode) at reduced widths, batch and update counts, and
+    gamma = 0.95 (see :func:`cpu`); a run is tens of minutes.
 ``paper``
     Exactly the DayDreaming paper (section II-C and III): k = 32, H = 15,
     batch 32, beta = 1, gamma = 0.99, lambda = 0.95, Adam lr 1e-4 for every
@@ -346,20 +346,32 @@ def cpu() -> Config:
     minimum std before the first policy episode. 15 random episodes (about 1,900 frames at the random policy's
     mean length of 126 steps) cost a few seconds of env time.
 
-    ``updates_per_episode=25``, ``train_episodes=150``: on this CPU a run is bound by updates (~0.8 s each), while
-    an episode costs under 1.5 s of env and acting time, so data is nearly free; early policy episodes leave the
-    area within 10-30 steps, and 50 updates after each of them replayed those few frames hundreds of times. 25
-    updates per episode collect twice the data for the same compute; 150 episodes fill about an hour.
+    ``updates_per_episode=25``: on a 2-core CPU a run is bound by updates (0.35-0.8 s each), while an episode costs
+    under 1.5 s of env and acting time, so data is nearly free; early policy episodes leave the area within 10-30
+    steps, and 50 updates after each of them replayed those few frames hundreds of times. 25 updates per episode
+    collect twice the data for the same compute.
+
+    ``train_episodes=300``: about 55 minutes on a 2-core Xeon with 321 GFLOP/s fp32 matmuls (the first 150 take
+    26-29 min there, the last 150, at up to 200 steps each, ~0.18 min apiece); on a machine with 82 GFLOP/s, 150
+    episodes took an hour. Stop a run early with SIGTERM: evaluation uses the last checkpoint, written after every
+    episode, and re-running the command resumes it.
+
+    ``discount=0.95`` (the paper's 0.99 stays in ``paper``): Reach's reward (eq. (11)) is dense, rising towards the goal at
+    every step (the scripted expert scores 193.6 of a possible 200), so an effective horizon of 1 / (1 - 0.95) = 20
+    steps still sees where the reward rises. At 0.99 the critic's
+    scale (~64 at the stall) drowned the reward head's slope near the goal and 2 of 3 seeds stalled at 130-147; at
+    0.95 all 3 seeds reached an evaluation return of 150 within 35 minutes on a 2-core Xeon with 321 GFLOP/s fp32
+    matmuls (studies/learning/README.md, runs 17-19).
     """
     return Config(
         preset="cpu",
         world_model=WorldModelConfig(deter_dim=128, hidden_dim=128, stoch_groups=16, stoch_classes=16, cnn_depth=16,
                                      mlp_units=128, mlp_layers=2, contrast_dim=64, lr=3e-4),
-        behavior=BehaviorConfig(imag_horizon=15, actor_grad="dynamics", actor_lr=1e-4, critic_lr=1e-4,
-                                slow_critic_every=50),
+        behavior=BehaviorConfig(imag_horizon=15, discount=0.95, actor_grad="dynamics", actor_lr=1e-4,
+                                critic_lr=1e-4, slow_critic_every=50),
         drq=DrQConfig(cnn_channels=16, feature_dim=50, hidden_dim=256, batch_size=128, std_decay_steps=20_000),
         loop=LoopConfig(seq_len=32, batch_size=16, prefill_episodes=15, pretrain_updates=200, updates_per_episode=25,
-                        train_episodes=150, replay_capacity_steps=200_000),
+                        train_episodes=300, replay_capacity_steps=200_000),
     )
 
 
