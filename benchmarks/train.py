@@ -22,6 +22,7 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py --presets cpu --no-retain-memory   # glibc's default malloc (page faults)
     python benchmarks/train.py --presets cpu --set behavior.intrinsic_scale=0.05   # with config overrides
     python benchmarks/train.py --presets cpu --threads 2 --breakdown   # plus where the world-model time goes
+    python benchmarks/train.py --presets cpu --threads 2 --compile     # plus the agent under torch.compile
 
 ``--breakdown`` adds, per preset, a second table: the world-model update split into its measured parts (the
 crop, the online encoder's forward + backward, the momentum encoder, the RSSM filter's forward + backward, and
@@ -265,16 +266,21 @@ def count_flops(fn: Callable[[], object]) -> int:
 
 HEADER = (f"{'preset':<6} {'part':<15} {'B x T':>7} {'GFLOP':>8} {'GF/s mm':>8} {'floor s':>8} {'ours s':>8} "
           f"{'ours/floor':>10} {'naive s':>8} {'speedup':>8}")
+COMPILED_HEADER = f" {'compiled s':>10} {'c/floor':>7} {'c speedup':>9}"
 
 
 def print_row(r: dict) -> None:
-    print(f"{r['preset']:<6} {r['part']:<15} {r['B']:>3}x{r['T']:<3} {r['flops'] / 1e9:>8.2f} {r['rate'] / 1e9:>8.1f} "
-          f"{r['floor_s']:>8.3f} {r['fast_s']:>8.3f} {r['fast_s'] / r['floor_s']:>10.2f} {r['naive_s']:>8.3f} "
-          f"{r['naive_s'] / r['fast_s']:>8.2f}", flush=True)
+    line = (f"{r['preset']:<6} {r['part']:<15} {r['B']:>3}x{r['T']:<3} {r['flops'] / 1e9:>8.2f} "
+            f"{r['rate'] / 1e9:>8.1f} {r['floor_s']:>8.3f} {r['fast_s']:>8.3f} {r['fast_s'] / r['floor_s']:>10.2f} "
+            f"{r['naive_s']:>8.3f} {r['naive_s'] / r['fast_s']:>8.2f}")
+    if "compiled_s" in r:
+        line += (f" {r['compiled_s']:>10.3f} {r['compiled_s'] / r['floor_s']:>7.2f} "
+                 f"{r['naive_s'] / r['compiled_s']:>9.2f}")
+    print(line, flush=True)
 
 
 def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
-                 ) -> list[dict]:
+                 compiled: bool = False) -> list[dict]:
     cfg = apply_overrides(get_preset(preset), overrides)
     B, T = cfg.loop.batch_size, cfg.loop.seq_len
     torch.manual_seed(0)
@@ -288,24 +294,40 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
         loss_fast = float(fast.world_model.loss(batch)[0])
         torch.manual_seed(1)
         loss_naive = float(naive.world_model_loss(batch)[0])
+    comp = None
+    if compiled:
+        comp = copy.deepcopy(fast)
+        comp.compile_updates()
     post = fast.update_world_model(batch)[0]
     rows = []
     parts = {
-        "world model": (lambda: fast.update_world_model(batch), lambda: naive.update_world_model(batch)),
-        "imagination+AC": (lambda: fast.update_behavior(post), lambda: naive.update_behavior(post)),
+        "world model": (lambda: fast.update_world_model(batch), lambda: naive.update_world_model(batch),
+                        lambda: comp.update_world_model(batch)),
+        "imagination+AC": (lambda: fast.update_behavior(post), lambda: naive.update_behavior(post),
+                           lambda: comp.update_behavior(post)),
     }
-    for part, (fast_fn, naive_fn) in parts.items():
-        flops = count_flops(fast_fn)
+    compile_s: dict[str, float] = {}
+    for part, (fast_fn, naive_fn, comp_fn) in parts.items():
+        flops = count_flops(fast_fn)  # the compiled version runs the same ops (the counter cannot see inside it)
         naive_flops = count_flops(naive_fn)
+        if comp is not None:
+            t = time.perf_counter()
+            comp_fn()  # compiles the forward and backward graphs
+            compile_s[part] = time.perf_counter() - t
         # On a shared machine the rate drifts: measure it right before and after each timing, use the mean.
         rate_before = matmul_rate_flops(seconds=0.5) if rate <= 0 else rate
-        t_fast, t_naive = timed_pair(fast_fn, naive_fn, repeats)
+        if comp is None:
+            t_fast, t_naive = timed_pair(fast_fn, naive_fn, repeats)
+        else:
+            t_fast, t_naive, t_comp = median_seconds((fast_fn, naive_fn, comp_fn), repeats)
         local_rate = 0.5 * (rate_before + (matmul_rate_flops(seconds=0.5) if rate <= 0 else rate))
         rows.append({"preset": preset, "part": part, "B": B, "T": T, "flops": flops, "naive_flops": naive_flops,
                      "floor_s": flops / local_rate, "fast_s": t_fast, "naive_s": t_naive, "rate": local_rate})
+        if comp is not None:
+            rows[-1]["compiled_s"] = t_comp
         print_row(rows[-1])
-    total = {"preset": preset, "part": "total update", "B": B, "T": T,
-             **{k: sum(r[k] for r in rows) for k in ("flops", "naive_flops", "floor_s", "fast_s", "naive_s")},
+    keys = ("flops", "naive_flops", "floor_s", "fast_s", "naive_s") + (("compiled_s",) if comp is not None else ())
+    total = {"preset": preset, "part": "total update", "B": B, "T": T, **{k: sum(r[k] for r in rows) for k in keys},
              "rate": sum(r["flops"] for r in rows) / sum(r["floor_s"] for r in rows)}
     rows.append(total)
     print_row(total)
@@ -314,6 +336,10 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     print(f"  {preset}: targets: 1.5x floor = {1.5 * total['floor_s']:.3f} s; 2x the straightforward = "
           f"{total['naive_s'] / 2:.3f} s = {total['naive_s'] / 2 / total['floor_s']:.2f}x the floor "
           f"(the straightforward version itself runs at {total['naive_s'] / total['floor_s']:.2f}x the floor)")
+    if comp is not None:
+        print(f"  {preset}: torch.compile (agent.compile_updates(), simreal train --compile): first calls "
+              + ", ".join(f"{part} {seconds:.1f} s" for part, seconds in compile_s.items())
+              + " (compiling forward and backward; inductor caches them on disk for later processes)")
     return rows
 
 
@@ -400,6 +426,9 @@ def main() -> None:
                         help="config overrides, as for simreal train --set")
     parser.add_argument("--breakdown", action="store_true",
                         help="also split each preset's world-model update into parts and encoder convs")
+    parser.add_argument("--compile", action="store_true",
+                        help="also time the agent under torch.compile (agent.compile_updates(); columns 'compiled s', "
+                             "'c/floor', 'c speedup'); the first call of each part compiles, for minutes")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
@@ -411,11 +440,13 @@ def main() -> None:
           f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s; freed memory retained (mallopt): {retained}")
     if args.set:
         print(f"config overrides: {' '.join(args.set)}")
-    print(HEADER)
-    print("-" * len(HEADER))
+    header = HEADER + (COMPILED_HEADER if args.compile else "")
+    print(header)
+    print("-" * len(header))
     rows = []
     for preset in args.presets:
-        rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set))
+        rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set),
+                             compiled=args.compile)
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")

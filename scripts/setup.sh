@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Install simreal and what it needs on a fresh Debian machine (idempotent).
-#   scripts/setup.sh          the package: EGL/Mesa for headless rendering, torch (CPU), simreal
+#   scripts/setup.sh          the package: EGL/Mesa for headless rendering, g++ for torch.compile, torch (CPU), simreal
 #   scripts/setup.sh --test   also the test extra and Debian's chromium for the dashboard test
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,6 +10,8 @@ with_test=0
 
 # MuJoCo's and PyBullet's headless renderers need EGL, through Mesa when there is no GPU.
 pkgs=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2)
+# torch.compile (simreal train --compile) generates C++ kernels on a CPU: it needs a C++ compiler.
+pkgs+=(g++)
 [ $with_test = 1 ] && pkgs+=(chromium)
 missing=()
 for p in "${pkgs[@]}"; do dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p"); done

@@ -808,3 +808,41 @@ def test_retain_freed_memory_stops_large_tensors_page_faulting_again():
     assert default_retained == "False" and retained == "True"
     assert default_faults > 8_000, default_faults  # the page faults the setting removes are there without it
     assert faults < 500, faults
+
+
+# ----- torch.compile -------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["daydreaming", "dreamerv2"])
+def test_compiled_update_matches_the_eager_update(name):
+    """simreal train --compile: with eager random draws the compiled update computes the eager update's losses and
+    gradients (the real inductor, C++ kernels built with g++), and a second update still agrees."""
+    torch.manual_seed(0)
+    batch = seq_batch()
+    eager = make_agent(name, get_preset("smoke"), batch["action"].shape[-1])
+    compiled = copy.deepcopy(eager)
+    compiled.compile_updates(eager_random=True)
+    per_agent = []
+    for agent in (eager, compiled):
+        torch.manual_seed(1)
+        metrics = [agent.update(batch)]
+        grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
+        metrics.append(agent.update(batch))
+        per_agent.append((metrics, grads))
+    (m_eager, g_eager), (m_compiled, g_compiled) = per_agent
+    assert compiled.updates_compiled and not eager.updates_compiled
+    for first_e, first_c in zip(m_eager, m_compiled):
+        assert set(first_c) == set(first_e)
+        for key in first_e:
+            torch.testing.assert_close(first_c[key], first_e[key], rtol=1e-4, atol=1e-6, msg=key)
+    assert set(g_compiled) == set(g_eager) and len(g_eager) > 10
+    for n in g_eager:
+        torch.testing.assert_close(g_compiled[n], g_eager[n], rtol=1e-4, atol=1e-6, msg=n)
+    # and it is a different function from the eager one: a changed batch changes the compiled loss
+    changed = dict(batch, reward=batch["reward"] + 1.0)
+    assert float(compiled.update(changed)["wm/reward_nll"]) > float(m_compiled[-1]["wm/reward_nll"]) + 0.1
+
+
+def test_compile_is_refused_for_drqv2():
+    from simreal.models.train import TrainArgs
+    with pytest.raises(ValueError, match="TrainArgs.compile"):
+        TrainArgs(agent="drqv2", compile=True)

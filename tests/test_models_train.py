@@ -73,6 +73,18 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
             run_train(smoke_args(run_set, agent, train_episodes=0, set=("world_model.reward_loss_scale=3",)))
 
 
+def test_compiled_smoke_run_trains_end_to_end(tmp_path):
+    """simreal train --compile: the whole protocol with the torch.compile'd updates (real inductor, g++)."""
+    run_dir = tmp_path / "compiled"
+    summary = run_train(smoke_args(run_dir, compile=True))
+    counters = summary["counters"]
+    assert counters["updates"] == 2 + 2 * 2 and counters["train_episodes"] == 2
+    assert json.loads((run_dir / "config.json").read_text())["args"]["compile"] is True
+    rows = [r for r in read_metrics(run_dir) if "wm/loss" in r]
+    assert rows and all(np.isfinite([r["wm/loss"], r["actor/loss"], r["critic/loss"]]).all() for r in rows)
+    assert load_checkpoint(run_dir)["counters"] == counters
+
+
 def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
     run_dir = tmp_path / "killed"
     code = ("import sys, torch; torch.set_num_threads(1); from simreal.models.train import main; "

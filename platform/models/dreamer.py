@@ -67,6 +67,24 @@ class DreamerAgent(Agent):
             self.explorer = Disagreement(feat, self.world_model.rssm.stoch_dim, ac_cfg.disagreement_models,
                                          ac_cfg.disagreement_units)
         self._build_optimizers()
+        self._wm_loss = self.world_model.loss_from_views
+        self._behavior_losses = self.behavior_losses
+        self.updates_compiled = False
+
+    def compile_updates(self, eager_random: bool = False) -> None:
+        """Compile the world-model loss and the imagination losses with ``torch.compile`` (inductor).
+
+        The forward and backward graphs are compiled on the first update (minutes for the cpu preset, cached on disk
+        by inductor for later processes); the crop, the optimizer steps and acting stay eager. The math is the same,
+        but by default random draws inside the compiled code (the latent samples, the actor's noise) come from
+        inductor's own generator, so a compiled run does not repeat an eager run's numbers (seeded compiled runs
+        repeat each other). ``eager_random=True`` (inductor's ``fallback_random``) draws them as eager code does, so
+        that the compiled update matches the eager one to float rounding (tested).
+        """
+        options = {"fallback_random": True} if eager_random else None
+        self._wm_loss = torch.compile(self.world_model.loss_from_views, dynamic=False, options=options)
+        self._behavior_losses = torch.compile(self.behavior_losses, dynamic=False, options=options)
+        self.updates_compiled = True
 
     def parts(self) -> dict[str, list[nn.Module]]:
         out = {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}
@@ -116,7 +134,8 @@ class DreamerAgent(Agent):
         return metrics
 
     def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[RSSMState, dict[str, torch.Tensor]]:
-        loss, post, metrics = self.world_model.loss(batch)
+        views = self.world_model.views(batch["image"])
+        loss, post, metrics = self._wm_loss(batch, *views)
         if "world_model" in self.optimizers:
             opt = self.optimizers["world_model"]
             opt.zero_grad(set_to_none=True)
@@ -184,6 +203,30 @@ class DreamerAgent(Agent):
             weight = torch.cat([start_cont, discount[:-1]], 0).cumprod(0)  # (H, N)
         return reward, slow_value, target, weight
 
+    def behavior_losses(self, start_deter: torch.Tensor, start_stoch: torch.Tensor,
+                        is_terminal: torch.Tensor | None = None,
+                        ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """Eqs. (7)-(10): the actor and critic losses of imagined rollouts of length H from N start states.
+
+        start_deter (N, D), start_stoch (N, G*C): detached posterior states; ``is_terminal`` (N,) or None.
+        Returns ``(actor loss, critic loss, detached metrics)``: the part ``--compile`` compiles.
+        """
+        cfg = self.ac_cfg
+        imag = self.imagine(RSSMState(start_deter, start_stoch), cfg.imag_horizon)
+        feats = imag["features"]  # (H+1, N, F)
+        H, N = feats.shape[0] - 1, feats.shape[1]
+        check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
+        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal, update_norm=True)
+        a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
+                                   cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
+        value = self.critic(feats[:-1].detach())  # (H, N)
+        c_loss = losses.critic_loss(value, target.detach(), weight)  # eq. (9)
+        metrics = {"actor/loss": a_loss.detach(), "critic/loss": c_loss.detach(), "critic/value": value.mean().detach(),
+                   "actor/entropy": imag["entropy"].mean().detach(),
+                   "actor/imag_reward": reward.mean().detach(),  # includes the exploration bonus, if any
+                   "actor/lambda_return": target.mean().detach()}
+        return a_loss, c_loss, metrics
+
     def update_behavior(self, post: RSSMState, is_terminal: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Eqs. (7)-(10) on imagined rollouts of length H from every posterior state of the batch.
 
@@ -197,40 +240,38 @@ class DreamerAgent(Agent):
         features (the slow critic's own weights stay fixed), as in DreamerV2:
         otherwise the actor only sees the H imagined rewards and continue flags
         and none of the critic's long-horizon information.
+
+        One backward pass serves both losses: the actor loss reaches no critic
+        weight (V_lambda bootstraps from the slow critic) and the critic loss
+        no actor weight (its inputs and target are detached), and only the
+        actor's and critic's weights receive gradients (not the world model's,
+        which ``actor_grad='dynamics'`` differentiates through).
         """
-        cfg = self.ac_cfg
         start = post.detach().flatten()  # (N = B*T, ...)
-        imag = self.imagine(start, cfg.imag_horizon)
-        feats = imag["features"]  # (H+1, N, F)
-        H, N = feats.shape[0] - 1, feats.shape[1]
-        check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
-        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal, update_norm=True)
-        metrics: dict[str, torch.Tensor] = {}
+        terminal = is_terminal.reshape(-1) if is_terminal is not None else None
+        a_loss, c_loss, metrics = self._behavior_losses(start.deter, start.stoch, terminal)
+        terms, params = [], []
         if "actor" in self.optimizers:
-            a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
-                                       cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
-            opt = self.optimizers["actor"]
-            opt.zero_grad(set_to_none=True)
-            grads = torch.autograd.grad(a_loss, self._actor_params, allow_unused=True)
-            for p, g in zip(self._actor_params, grads):
-                p.grad = g
-            metrics["actor/grad_norm"] = _clip_and_step(opt, self._actor_params, self.wm_cfg.grad_clip_norm)
-            metrics["actor/loss"] = a_loss.detach()
+            terms.append(a_loss)
+            params += self._actor_params
+        else:
+            del metrics["actor/loss"]
         if "critic" in self.optimizers:
-            value = self.critic(feats[:-1].detach())  # (H, N)
-            c_loss = losses.critic_loss(value, target.detach(), weight)  # eq. (9)
-            opt = self.optimizers["critic"]
-            opt.zero_grad(set_to_none=True)
-            c_loss.backward()
-            metrics["critic/grad_norm"] = _clip_and_step(opt, self._critic_params, self.wm_cfg.grad_clip_norm)
-            metrics["critic/loss"] = c_loss.detach()
-            metrics["critic/value"] = value.mean().detach()
+            terms.append(c_loss)
+            params += self._critic_params
+        else:
+            del metrics["critic/loss"], metrics["critic/value"]
+        if terms:
+            grads = torch.autograd.grad(sum(terms), params, allow_unused=True)
+            for p, g in zip(params, grads):
+                p.grad = g
+        for key, key_params in (("actor", self._actor_params), ("critic", self._critic_params)):
+            if key in self.optimizers:
+                metrics[f"{key}/grad_norm"] = _clip_and_step(self.optimizers[key], key_params,
+                                                             self.wm_cfg.grad_clip_norm)
         self.update_count += 1
-        if int(self.update_count) % cfg.slow_critic_every == 0:
+        if int(self.update_count) % self.ac_cfg.slow_critic_every == 0:
             self.slow_critic.load_state_dict(self.critic.state_dict())
-        metrics["actor/entropy"] = imag["entropy"].mean().detach()
-        metrics["actor/imag_reward"] = reward.mean().detach()  # includes the exploration bonus, if any
         if self.explorer is not None:
             metrics["explore/disagreement"] = self.explorer.reward_mean.clone()
-        metrics["actor/lambda_return"] = target.mean().detach()
         return metrics

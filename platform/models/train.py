@@ -75,12 +75,18 @@ class TrainArgs:
     re-allocating large tensors every update (4-7% of a cpu-preset update, ~12% of a paper-preset one)."""
     progress: bool = True
     """Show a rich progress bar."""
+    compile: bool = False
+    """Compile the daydreaming / dreamerv2 update with torch.compile (DreamerAgent.compile_updates): ~20% faster
+    updates on the cpu preset after a few minutes of compiling on the first update (cached on disk afterwards); its
+    random draws differ from an eager run's (benchmarks/train.py --compile times both)."""
 
     def __post_init__(self) -> None:
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ValueError(f"TrainArgs.max_episode_steps must be > 0, got {self.max_episode_steps=}")
         if self.train_episodes is not None and self.train_episodes < 0:
             raise ValueError(f"TrainArgs.train_episodes must be >= 0, got {self.train_episodes=}")
+        if self.compile and self.agent == "drqv2":
+            raise ValueError("TrainArgs.compile: only daydreaming and dreamerv2 compile their updates, got agent 'drqv2'")
         self.run_dir = Path(self.run_dir)
         self.freeze = tuple(self.freeze)
         self.set = tuple(self.set)
@@ -158,7 +164,7 @@ class Trainer:
 
     def __init__(self, cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path,
                  seed: int, init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
-                 progress: bool = True, print_fn: Callable[[str], None] = print):
+                 progress: bool = True, print_fn: Callable[[str], None] = print, compile_updates: bool = False):
         self.cfg, self.agent_name, self.run_dir, self.seed = cfg, agent_name, Path(run_dir), seed
         self.make_env, self.make_eval_env = make_env, make_eval_env
         self.meta = dict(meta or {})
@@ -190,6 +196,11 @@ class Trainer:
                 load_agent_weights(self.agent, Path(init), camera, str(self.meta.get("env", "this run's env")))
             if freeze:
                 self.agent.freeze(freeze)
+        if compile_updates:
+            if not hasattr(self.agent, "compile_updates"):
+                raise ValueError(f"compile: only daydreaming and dreamerv2 compile their updates, got agent "
+                                 f"{agent_name!r}")
+            self.agent.compile_updates()
         self.logger = MetricsLogger(self.run_dir)
         self._pending: dict[str, list[torch.Tensor]] = {}
 
@@ -344,9 +355,10 @@ class Trainer:
 
 def train(cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path, seed: int = 0,
           init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, compile_updates: bool = False) -> dict[str, Any]:
     """Run (or resume) the protocol in ``run_dir`` with envs from the given factories; returns a summary."""
-    trainer = Trainer(cfg, agent_name, make_env, make_eval_env, run_dir, seed, init, freeze, meta, progress)
+    trainer = Trainer(cfg, agent_name, make_env, make_eval_env, run_dir, seed, init, freeze, meta, progress,
+                      compile_updates=compile_updates)
     try:
         return trainer.run()
     finally:
@@ -388,7 +400,8 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
     make = env_factory(args.env, args.gap, args.env_kwargs, cfg.loop.max_episode_steps)
     meta = {"env": args.env, "gap": args.gap, "env_kwargs": dict(args.env_kwargs),
             "max_episode_steps": cfg.loop.max_episode_steps, "seed": args.seed, "preset": cfg.preset}
-    return train(cfg, args.agent, make, make, run_dir, args.seed, args.init, args.freeze, meta, args.progress)
+    return train(cfg, args.agent, make, make, run_dir, args.seed, args.init, args.freeze, meta, args.progress,
+                 compile_updates=args.compile)
 
 
 def main() -> None:

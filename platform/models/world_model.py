@@ -97,29 +97,45 @@ class WorldModel(nn.Module):
         cont = self.continue_head(features).squeeze(-1) if self.continue_head is not None else None
         return reward, cont
 
+    def views(self, images_u8: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The float encoder inputs of a batch's images (B, T, H, W, 3) uint8: ``(online view, momentum view)``.
+
+        Contrastive: two random crops (the online one only with ``augment_online``), each (B*T, 3, H, W);
+        reconstruction: the uncropped images and None. Kept out of :meth:`loss_from_views` because the
+        per-image crop is a Python loop that ``torch.compile`` cannot trace.
+        """
+        B, T = images_u8.shape[:2]
+        check_shape(f"world model image (B, T = {B}, {T})", images_u8, (B, T, *self.image_hw, 3))
+        flat_u8 = images_u8.flatten(0, 1)  # (B*T, H, W, 3)
+        if self.representation != "contrastive":
+            return preprocess_images(flat_u8), None
+        if self.cfg.augment_online:
+            view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, self.cfg.crop_pad_px, views=2))
+        else:
+            view_online = preprocess_images(flat_u8)
+            view_momentum = preprocess_images(random_crop(flat_u8, self.cfg.crop_pad_px))
+        return view_online, view_momentum
+
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, RSSMState, dict[str, torch.Tensor]]:
-        """Negative ELBO, eq. (6), on a batch of sequences.
+        """Negative ELBO, eq. (6), on a batch of sequences: :meth:`views` then :meth:`loss_from_views`.
 
         batch: image uint8 (B, T, H, W, 3), action (B, T, A), reward (B, T),
         is_first (B, T) bool, is_terminal (B, T) bool. Returns the loss, the
         posterior states (B, T, ...) and detached metrics (``wm/...`` keys).
         """
+        return self.loss_from_views(batch, *self.views(batch["image"]))
+
+    def loss_from_views(self, batch: dict[str, torch.Tensor], view_online: torch.Tensor,
+                        view_momentum: torch.Tensor | None,
+                        ) -> tuple[torch.Tensor, RSSMState, dict[str, torch.Tensor]]:
+        """:meth:`loss` given the batch's encoder inputs from :meth:`views` (the part ``--compile`` compiles)."""
         images = batch["image"]
         B, T = images.shape[:2]
-        check_shape(f"world model image (B, T = {B}, {T})", images, (B, T, *self.image_hw, 3))
         check_shape(f"world model action (B, T = {B}, {T})", batch["action"], (B, T, self.action_dim))
         check_shape(f"world model reward (B, T = {B}, {T})", batch["reward"], (B, T))
-        flat_u8 = images.flatten(0, 1)  # (B*T, H, W, 3)
+        check_shape(f"world model online view (B*T = {B * T})", view_online, (B * T, 3, *self.image_hw))
         metrics: dict[str, torch.Tensor] = {}
-        if self.representation == "contrastive":
-            if self.cfg.augment_online:
-                view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, self.cfg.crop_pad_px, views=2))
-            else:
-                view_online = preprocess_images(flat_u8)
-                view_momentum = preprocess_images(random_crop(flat_u8, self.cfg.crop_pad_px))
-            embed_flat = self.encoder(view_online)  # (B*T, E), encoder batched over B*T
-        else:
-            embed_flat = self.encoder(preprocess_images(flat_u8))
+        embed_flat = self.encoder(view_online)  # (B*T, E), encoder batched over B*T
         embed = embed_flat.unflatten(0, (B, T))
         post, post_logits, prior_logits = self.rssm.observe(embed, batch["action"], batch["is_first"])
         features = post.features()  # (B, T, F)
@@ -144,7 +160,7 @@ class WorldModel(nn.Module):
             metrics["wm/contrast_loss"] = rep_loss.detach()
         else:
             recon = self.decoder(features.flatten(0, 1))  # (B*T, 3, H, W)
-            target = preprocess_images(flat_u8)
+            target = view_online  # the uncropped images, preprocessed
             image_nll = -losses.gaussian_log_prob(recon, target).sum((1, 2, 3)).mean()
             rep_loss = self.cfg.image_loss_scale * image_nll
             metrics["wm/image_nll"] = image_nll.detach()
