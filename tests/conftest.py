@@ -3,9 +3,35 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+import hashlib  # noqa: E402
+import importlib.util  # noqa: E402
+import pathlib  # noqa: E402
 import time  # noqa: E402
 
 import pytest  # noqa: E402
+
+
+def _py_digests(root: pathlib.Path) -> dict[str, str]:
+    return {str(f.relative_to(root)): hashlib.sha256(f.read_bytes()).hexdigest()
+            for f in root.rglob("*.py") if "__pycache__" not in f.parts}
+
+
+def pytest_configure(config):
+    """Refuse to test a stale install: ``pip install .`` copies platform/, so edits after it go untested."""
+    checkout = pathlib.Path(__file__).resolve().parent.parent / "platform"
+    spec = importlib.util.find_spec("simreal")
+    if spec is None or not spec.submodule_search_locations:
+        raise pytest.UsageError("simreal is not installed: run bash scripts/setup.sh --test")
+    installed = pathlib.Path(list(spec.submodule_search_locations)[0]).resolve()
+    if installed == checkout.resolve():
+        return
+    want, have = _py_digests(checkout), _py_digests(installed)
+    stale = sorted(name for name in set(want) | set(have) if want.get(name) != have.get(name))
+    if stale:
+        raise pytest.UsageError(
+            f"the installed simreal ({installed}) differs from this checkout's platform/ in {len(stale)} file(s), "
+            f"e.g. {stale[0]}: run bash scripts/setup.sh --test (or put a link named simreal to platform/ first "
+            f"on PYTHONPATH)")
 
 
 def wait_until(pred, what: str, timeout_s: float = 30.0):

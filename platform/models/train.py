@@ -76,7 +76,7 @@ class TrainArgs:
     progress: bool = True
     """Show a rich progress bar."""
     compile: bool = False
-    """Compile the daydreaming / dreamerv2 update with torch.compile (DreamerAgent.compile_updates): ~20% faster
+    """Compile the daydreaming / dreamerv2 update with torch.compile (DreamerAgent.compile_updates): ~18% faster
     updates on the cpu preset after a few minutes of compiling on the first update (cached on disk afterwards); its
     random draws differ from an eager run's (benchmarks/train.py --compile times both)."""
 
