@@ -56,7 +56,7 @@ from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
 from simreal.models.dreamer import DreamerAgent
-from simreal.models.nets import preprocess_images, random_crop
+from simreal.models.nets import preprocess_images
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
@@ -251,13 +251,6 @@ def median_seconds(fns: tuple[Callable[[], object], ...], repeats: int, warmup: 
     return [statistics.median(t) for t in times]
 
 
-def timed_pair(fast_fn: Callable[[], object], naive_fn: Callable[[], object], repeats: int,
-               warmup: int = 2) -> tuple[float, float]:
-    """Median seconds of the fast and the naive version, measured alternately (:func:`median_seconds`)."""
-    fast_s, naive_s = median_seconds((fast_fn, naive_fn), repeats, warmup)
-    return fast_s, naive_s
-
-
 def count_flops(fn: Callable[[], object]) -> int:
     with FlopCounterMode(display=False) as counter:
         fn()
@@ -316,15 +309,13 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
             compile_s[part] = time.perf_counter() - t
         # On a shared machine the rate drifts: measure it right before and after each timing, use the mean.
         rate_before = matmul_rate_flops(seconds=0.5) if rate <= 0 else rate
-        if comp is None:
-            t_fast, t_naive = timed_pair(fast_fn, naive_fn, repeats)
-        else:
-            t_fast, t_naive, t_comp = median_seconds((fast_fn, naive_fn, comp_fn), repeats)
+        t_fast, t_naive, *t_comp = median_seconds((fast_fn, naive_fn) + ((comp_fn,) if comp is not None else ()),
+                                                  repeats)
         local_rate = 0.5 * (rate_before + (matmul_rate_flops(seconds=0.5) if rate <= 0 else rate))
         rows.append({"preset": preset, "part": part, "B": B, "T": T, "flops": flops, "naive_flops": naive_flops,
                      "floor_s": flops / local_rate, "fast_s": t_fast, "naive_s": t_naive, "rate": local_rate})
-        if comp is not None:
-            rows[-1]["compiled_s"] = t_comp
+        if t_comp:
+            rows[-1]["compiled_s"] = t_comp[0]
         print_row(rows[-1])
     keys = ("flops", "naive_flops", "floor_s", "fast_s", "naive_s") + (("compiled_s",) if comp is not None else ())
     total = {"preset": preset, "part": "total update", "B": B, "T": T, **{k: sum(r[k] for r in rows) for k in keys},
@@ -356,9 +347,7 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
     agent = make_agent("daydreaming", cfg, action_dim)
     wm = agent.world_model
     batch = synthetic_batch(B, T, action_dim)
-    flat_u8 = batch["image"].flatten(0, 1)
-    pad = cfg.world_model.crop_pad_px
-    view_online, view_momentum = map(preprocess_images, random_crop(flat_u8, pad, views=2))
+    view_online, view_momentum = wm.views(batch["image"])
     embed = wm.encoder(view_online).detach().unflatten(0, (B, T)).requires_grad_(True)
 
     def online_encoder() -> None:
@@ -372,7 +361,7 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
         post, post_logits, prior_logits = wm.rssm.observe(embed, batch["action"], batch["is_first"])
         (post.features().sum() + post_logits.sum() + prior_logits.sum()).backward()
 
-    parts = [("crop + preprocess", lambda: [preprocess_images(v) for v in random_crop(flat_u8, pad, views=2)]),
+    parts = [("crop + preprocess", lambda: wm.views(batch["image"])),
              ("online encoder fwd+bwd", online_encoder), ("momentum encoder fwd", momentum_encoder),
              ("RSSM filter fwd+bwd", rssm_filter)]
     total_flops = count_flops(lambda: agent.update_world_model(batch))

@@ -90,9 +90,9 @@ def main() -> None:
     fig.legend(handles, names, loc="lower center", ncol=columns, fontsize=7, frameon=False)
     fig.suptitle("DayDreaming, cpu preset, simreal/Reach-sim-v0 (lines: eval, mean of 3 episodes; dots: train episodes)",
                  fontsize=10)
-    legend_rows = -(-len(names) // columns)
-    fig.set_size_inches(11, 4 + 0.16 * legend_rows)
-    fig.tight_layout(rect=(0, 0.16 * legend_rows / (4 + 0.16 * legend_rows) + 0.02, 1, 1))
+    legend_in = 0.16 * -(-len(names) // columns)  # inches of legend: 0.16 per row
+    fig.set_size_inches(11, 4 + legend_in)
+    fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.02, 1, 1))
     fig.savefig(out, dpi=100)
     print(f"wrote {out}")
 

@@ -829,7 +829,6 @@ def test_compiled_update_matches_the_eager_update(name):
         metrics.append(agent.update(batch))
         per_agent.append((metrics, grads))
     (m_eager, g_eager), (m_compiled, g_compiled) = per_agent
-    assert compiled.updates_compiled and not eager.updates_compiled
     for first_e, first_c in zip(m_eager, m_compiled):
         assert set(first_c) == set(first_e)
         for key in first_e:

@@ -269,10 +269,15 @@ def test_stop_zeroes_the_held_velocity():
 # -- a renderer that cannot start --------------------------------------------------------------
 
 
-def test_egl_failure_is_one_clear_runtime_error():
-    """With no EGL vendor library, connect() raises one RuntimeError that says what to install."""
+def test_egl_failure_is_one_clear_runtime_error(tmp_path):
+    """With an EGL library that cannot load, connect() raises one RuntimeError that says what to install.
+
+    The failure is real: a file named libEGL.so.1 that is not a shared object comes first on LD_LIBRARY_PATH, so
+    the dynamic loader refuses it whichever EGL loader (glvnd or not) the machine has.
+    """
+    (tmp_path / "libEGL.so.1").write_text("not a shared object\n")
+    (tmp_path / "libEGL.so").write_text("not a shared object\n")
     code = (
-        "import numpy as np\n"
         "from simreal.real_bridge import MujocoBridge\n"
         "from simreal import tasks\n"
         "b = MujocoBridge(tasks.REACH, gap='none')\n"
@@ -283,12 +288,10 @@ def test_egl_failure_is_one_clear_runtime_error():
         "else:\n"
         "    print('NOERROR')\n"
     )
-    env = {**os.environ, "MUJOCO_GL": "egl", "__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent/vendor.json"}
+    ld_path = ":".join(p for p in (str(tmp_path), os.environ.get("LD_LIBRARY_PATH", "")) if p)
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "LD_LIBRARY_PATH": ld_path}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith(("MSG:", "NOERROR"))), out.stdout + out.stderr)
-    if line == "NOERROR":
-        pytest.skip("this machine's EGL loader ignores __EGL_VENDOR_LIBRARY_FILENAMES, so a real EGL failure cannot be "
-                    "provoked here; test_simulated_gl_failure_is_one_clear_runtime_error covers the same path")
     assert line.startswith("MSG:"), line
     assert "libegl1" in line and "libgl1-mesa-dri" in line and "\n" not in line
 
@@ -296,7 +299,7 @@ def test_egl_failure_is_one_clear_runtime_error():
 def test_simulated_gl_failure_is_one_clear_runtime_error(monkeypatch):
     """Any GL backend failure inside connect() becomes one RuntimeError with the install hint; nothing stays open.
 
-    Runs everywhere (the subprocess test above needs an EGL loader that honours the vendor override)."""
+    Covers failures inside the GL backend after EGL has loaded; the subprocess test above covers EGL failing to load."""
     from simreal.real_bridge import _mj_render
 
     class FailingContext:

@@ -287,11 +287,8 @@ def test_no_working_renderer_raises_one_clear_error(monkeypatch):
 
 def test_egl_renderer_when_available():
     """The EGL plugin path (Mesa llvmpipe here): a sensible image with the cube where the camera model says."""
-    # Skip only where no EGL library is installed at all (scripts/setup.sh installs Mesa's): with libEGL present, a
-    # failure to start the plugin is a real failure, not a reason to skip.
-    if ctypes.util.find_library("EGL") is None:
-        pytest.skip("no libEGL on this machine (scripts/setup.sh installs libegl1 libegl-mesa0); renderer='auto' then "
-                    "falls back to TinyRenderer, and the failure message is tested above")
+    # scripts/setup.sh installs Mesa's EGL, which the test command runs first: without it the set-up is broken.
+    assert ctypes.util.find_library("EGL") is not None, "no libEGL: run bash scripts/setup.sh --test"
     bridge = PyBulletBridge(tasks.POSITION, renderer="egl")
     bridge.connect()
     with bridge:

@@ -69,7 +69,6 @@ class DreamerAgent(Agent):
         self._build_optimizers()
         self._wm_loss = self.world_model.loss_from_views
         self._behavior_losses = self.behavior_losses
-        self.updates_compiled = False
 
     def compile_updates(self, eager_random: bool = False) -> None:
         """Compile the world-model loss and the imagination losses with ``torch.compile`` (inductor).
@@ -84,7 +83,6 @@ class DreamerAgent(Agent):
         options = {"fallback_random": True} if eager_random else None
         self._wm_loss = torch.compile(self.world_model.loss_from_views, dynamic=False, options=options)
         self._behavior_losses = torch.compile(self.behavior_losses, dynamic=False, options=options)
-        self.updates_compiled = True
 
     def parts(self) -> dict[str, list[nn.Module]]:
         out = {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}

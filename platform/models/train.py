@@ -196,10 +196,7 @@ class Trainer:
                 load_agent_weights(self.agent, Path(init), camera, str(self.meta.get("env", "this run's env")))
             if freeze:
                 self.agent.freeze(freeze)
-        if compile_updates:
-            if not hasattr(self.agent, "compile_updates"):
-                raise ValueError(f"compile: only daydreaming and dreamerv2 compile their updates, got agent "
-                                 f"{agent_name!r}")
+        if compile_updates:  # daydreaming / dreamerv2 only: TrainArgs refuses drqv2 with --compile
             self.agent.compile_updates()
         self.logger = MetricsLogger(self.run_dir)
         self._pending: dict[str, list[torch.Tensor]] = {}
