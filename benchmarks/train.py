@@ -23,6 +23,7 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py --presets cpu --set behavior.intrinsic_scale=0.05   # with config overrides
     python benchmarks/train.py --presets cpu --threads 2 --breakdown   # plus where the world-model time goes
     python benchmarks/train.py --presets cpu --threads 2 --compile     # plus the agent under torch.compile
+    python benchmarks/train.py --presets cpu --threads 2 --compile --set world_model.precision=bfloat16   # mixed
 
 ``--breakdown`` adds, per preset, a second table: the world-model update split into its measured parts (the
 crop, the online encoder's forward + backward, the momentum encoder, the RSSM filter's forward + backward, and
@@ -30,8 +31,9 @@ the rest), and every encoder conv's forward, input-gradient, weight-gradient and
 matmul rate, so that the gap between ``ours`` and the floor can be traced to the ops that make it.
 
 With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
-only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``), so its column is
-then a baseline for the default update, not for the overridden one.
+only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``) and always runs
+in fp32 (``world_model.precision=bfloat16`` times our update under bf16 autocast and adds the floor at the bf16
+matmul rate), so its column is then a baseline for the default update, not for the overridden one.
 
 Like ``simreal train``, the benchmark first makes glibc keep freed memory
 (models/cpu_memory.py); both versions run under that setting.
@@ -60,9 +62,9 @@ from simreal.models.nets import preprocess_images
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
-def matmul_rate_flops(n: int = 2048, seconds: float = 2.0) -> float:
-    """Median FLOP/s of n x n fp32 matmuls over about ``seconds``."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_rate_flops(n: int = 2048, seconds: float = 2.0, dtype: torch.dtype = torch.float32) -> float:
+    """Median FLOP/s of n x n matmuls (fp32 unless ``dtype``) over about ``seconds``."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     for _ in range(3):
         a @ b
     rates = []
@@ -327,6 +329,12 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     print(f"  {preset}: targets: 1.5x floor = {1.5 * total['floor_s']:.3f} s; 2x the straightforward = "
           f"{total['naive_s'] / 2:.3f} s = {total['naive_s'] / 2 / total['floor_s']:.2f}x the floor "
           f"(the straightforward version itself runs at {total['naive_s'] / total['floor_s']:.2f}x the floor)")
+    if cfg.world_model.precision == "bfloat16":
+        bf16_floor_s = total["flops"] / matmul_rate_flops(seconds=1.0, dtype=torch.bfloat16)
+        compiled = f", compiled {total['compiled_s'] / bf16_floor_s:.2f}x" if comp is not None else ""
+        print(f"  {preset}: world_model.precision=bfloat16: 'ours' and 'compiled' run under bf16 autocast, the "
+              f"straightforward version and the loss check in fp32; at the 2048^2 bf16 matmul rate the floor is "
+              f"{bf16_floor_s:.3f} s (ours {total['fast_s'] / bf16_floor_s:.2f}x{compiled})")
     if comp is not None:
         print(f"  {preset}: torch.compile (agent.compile_updates(), simreal train --compile): first calls "
               + ", ".join(f"{part} {seconds:.1f} s" for part, seconds in compile_s.items())

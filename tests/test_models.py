@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from simreal.constants import KEY_IMAGE
+from simreal.constants import KEY_IMAGE, OBS_IMAGE
 from simreal.models import config as config_mod
 from simreal.models import losses
 from simreal.models.agents import make_agent
@@ -338,11 +338,13 @@ def test_imagination_from_terminal_start_states_gets_no_weight():
 
 # ----- gradients ------------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", AGENTS)
-def test_gradients_reach_every_trainable_parameter(name):
+@pytest.mark.parametrize("name, precision", [(a, "float32") for a in AGENTS]
+                         + [("daydreaming", "bfloat16"), ("dreamerv2", "bfloat16")])
+def test_gradients_reach_every_trainable_parameter(name, precision):
     torch.manual_seed(0)
     cfg = get_preset("smoke")
     cfg.world_model.kl_free_nats = 0.0  # below the free nats the KL (rightly) sends no gradient to the prior
+    cfg.world_model.precision = precision
     agent = make_agent(name, cfg, action_dim=3)
     agent.update(batch_for(name))
     trained = {id(p) for opt in agent.optimizers.values() for g in opt.param_groups for p in g["params"]}
@@ -812,13 +814,18 @@ def test_retain_freed_memory_stops_large_tensors_page_faulting_again():
 
 # ----- torch.compile -------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["daydreaming", "dreamerv2"])
-def test_compiled_update_matches_the_eager_update(name):
+@pytest.mark.parametrize("name, precision", [("daydreaming", "float32"), ("dreamerv2", "float32"),
+                                             ("daydreaming", "bfloat16")])
+def test_compiled_update_matches_the_eager_update(name, precision):
     """simreal train --compile: with eager random draws the compiled update computes the eager update's losses and
-    gradients (the real inductor, C++ kernels built with g++), and a second update still agrees."""
+    gradients (the real inductor, C++ kernels built with g++), and a second update still agrees. Under bf16 autocast
+    inductor rounds to bf16 only where it stores a tensor, eager after every op: they agree to bf16 rounding."""
+    tol = {"rtol": 1e-4, "atol": 1e-6} if precision == "float32" else {"rtol": 3e-2, "atol": 3e-3}
+    cfg = get_preset("smoke")
+    cfg.world_model.precision = precision
     torch.manual_seed(0)
     batch = seq_batch()
-    eager = make_agent(name, get_preset("smoke"), batch["action"].shape[-1])
+    eager = make_agent(name, cfg, batch["action"].shape[-1])
     compiled = copy.deepcopy(eager)
     compiled.compile_updates(eager_random=True)
     per_agent = []
@@ -832,13 +839,56 @@ def test_compiled_update_matches_the_eager_update(name):
     for first_e, first_c in zip(m_eager, m_compiled):
         assert set(first_c) == set(first_e)
         for key in first_e:
-            torch.testing.assert_close(first_c[key], first_e[key], rtol=1e-4, atol=1e-6, msg=key)
+            torch.testing.assert_close(first_c[key], first_e[key], **tol, msg=key)
     assert set(g_compiled) == set(g_eager) and len(g_eager) > 10
     for n in g_eager:
-        torch.testing.assert_close(g_compiled[n], g_eager[n], rtol=1e-4, atol=1e-6, msg=n)
+        torch.testing.assert_close(g_compiled[n], g_eager[n], **tol, msg=n)
     # and it is a different function from the eager one: a changed batch changes the compiled loss
     changed = dict(batch, reward=batch["reward"] + 1.0)
     assert float(compiled.update(changed)["wm/reward_nll"]) > float(m_compiled[-1]["wm/reward_nll"]) + 0.1
+
+
+@pytest.mark.parametrize("name", ["daydreaming", "dreamerv2"])
+def test_bfloat16_mixed_precision_runs_bf16_layers_and_keeps_float32_islands(name):
+    """world_model.precision='bfloat16': the updates' convs and hidden layers compute in bf16, while the output
+    layers (logits, means, values), the weights, the gradients and the optimizer state stay float32, and the losses
+    are those of the float32 update to bf16 rounding."""
+    cfg16 = get_preset("smoke")
+    cfg16.world_model.precision = "bfloat16"
+    batch = seq_batch()
+    torch.manual_seed(0)
+    fp32 = make_agent(name, get_preset("smoke"), batch["action"].shape[-1])
+    torch.manual_seed(0)
+    bf16 = make_agent(name, cfg16, batch["action"].shape[-1])
+    wm = bf16.world_model
+    watched = {"encoder conv 1": (wm.encoder.net[0], torch.bfloat16),
+               "rssm gru_x": (wm.rssm.gru_x, torch.bfloat16),
+               "critic hidden": (bf16.critic.net[0], torch.bfloat16),
+               "rssm post_out": (wm.rssm.post_out, torch.float32),
+               "rssm prior_out": (wm.rssm.prior_out, torch.float32),
+               "reward output": (wm.reward_head[-1], torch.float32),
+               "critic output": (bf16.critic.net[-1], torch.float32),
+               "actor output": (bf16.actor.net[-1], torch.float32)}
+    seen: dict[str, set] = {key: set() for key in watched}
+    for key, (module, _) in watched.items():
+        module.register_forward_hook(lambda mod, inp, out, key=key: seen[key].add(out.dtype))
+    metrics = {}
+    for tag, agent in (("fp32", fp32), ("bf16", bf16)):
+        torch.manual_seed(1)
+        metrics[tag] = agent.update(batch)
+    for key, (_, dtype) in watched.items():
+        assert seen[key] == {dtype}, f"{key}: outputs {seen[key]}, expected {dtype}"
+    float_state = list(bf16.parameters()) + [p.grad for p in bf16.parameters() if p.grad is not None] + [
+        v for opt in bf16.optimizers.values() for st in opt.state.values() for v in st.values() if v.ndim > 0]
+    assert float_state and all(t.dtype == torch.float32 for t in float_state)
+    for key in ("wm/loss", "wm/kl", "wm/reward_nll", "critic/loss", "actor/lambda_return"):
+        torch.testing.assert_close(metrics["bf16"][key], metrics["fp32"][key], rtol=2e-2, atol=2e-3, msg=key)
+    assert float(metrics["bf16"]["wm/loss"]) != float(metrics["fp32"]["wm/loss"])  # bf16 did round somewhere
+    # acting stays float32 and sees no autocast
+    _, (latent, _) = bf16.act({OBS_IMAGE: batch["image"][:, 0]}, batch["is_first"][:, 0], None, explore=False)
+    assert latent.deter.dtype == torch.float32 and seen["rssm gru_x"] == {torch.bfloat16, torch.float32}
+    with pytest.raises(ValueError, match="WorldModelConfig.precision must be 'float32' or 'bfloat16'"):
+        config_mod.WorldModelConfig(precision="float16")
 
 
 def test_compile_is_refused_for_drqv2():

@@ -110,6 +110,12 @@ class WorldModelConfig:
     """Adam epsilon of every optimizer."""
     grad_clip_norm: float = 100.0
     """Global gradient-norm clip of every optimizer."""
+    precision: Literal["float32", "bfloat16"] = "float32"
+    """Precision of the world-model and actor-critic updates (DayDreaming, DreamerV2). 'bfloat16' is mixed precision,
+    as DreamerV2 trains (its ``precision: 16``, in float16): the updates' forward passes run under bf16 autocast
+    (convs and matmuls in bf16), while the weights, the optimizer state, the GRU state h_t, every output layer
+    (logits, means, values), the InfoNCE similarities and every loss stay float32 (nets.FloatLinear). Acting stays
+    float32. On CPUs with AMX (bf16 matmuls ~7x float32) it is ~1.5x faster under --compile (benchmarks/train.py)."""
 
     def __post_init__(self) -> None:
         _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",
@@ -121,6 +127,8 @@ class WorldModelConfig:
             raise ValueError(f"WorldModelConfig.stoch_classes must be >= 2, got {self.stoch_classes=}")
         if self.contrast_negatives not in ("batch", "sequence"):
             raise ValueError(f"WorldModelConfig.contrast_negatives must be 'batch' or 'sequence', got {self.contrast_negatives=}")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ValueError(f"WorldModelConfig.precision must be 'float32' or 'bfloat16', got {self.precision=}")
 
 
 @dataclass

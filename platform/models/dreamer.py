@@ -13,7 +13,7 @@ from . import losses
 from .agent_base import Agent, _clip_and_step
 from .config import BehaviorConfig, WorldModelConfig
 from .explore import Disagreement
-from .nets import check_shape, mlp
+from .nets import check_shape, full_precision, mlp
 from .rssm import RSSMState
 from .world_model import Representation, WorldModel
 
@@ -67,7 +67,7 @@ class DreamerAgent(Agent):
             self.explorer = Disagreement(feat, self.world_model.rssm.stoch_dim, ac_cfg.disagreement_models,
                                          ac_cfg.disagreement_units)
         self._build_optimizers()
-        self._wm_loss = self.world_model.loss_from_views
+        self._wm_loss = self.world_model_loss
         self._behavior_losses = self.behavior_losses
 
     def compile_updates(self, eager_random: bool = False) -> None:
@@ -81,7 +81,7 @@ class DreamerAgent(Agent):
         that the compiled update matches the eager one to float rounding (tested).
         """
         options = {"fallback_random": True} if eager_random else None
-        self._wm_loss = torch.compile(self.world_model.loss_from_views, dynamic=False, options=options)
+        self._wm_loss = torch.compile(self.world_model_loss, dynamic=False, options=options)
         self._behavior_losses = torch.compile(self.behavior_losses, dynamic=False, options=options)
 
     def parts(self) -> dict[str, list[nn.Module]]:
@@ -125,6 +125,19 @@ class DreamerAgent(Agent):
         return action, (latent, action)
 
     # ----- updates -----------------------------------------------------------------------------------------------
+    def autocast(self) -> torch.autocast:
+        """The updates' forward-pass context: bf16 autocast with ``WorldModelConfig.precision='bfloat16'``, else off.
+
+        Backward passes and optimizer steps run outside it, on the float32 weights (mixed precision).
+        """
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.wm_cfg.precision == "bfloat16")
+
+    def world_model_loss(self, batch: dict[str, torch.Tensor], view_online: torch.Tensor,
+                         view_momentum: torch.Tensor | None) -> tuple[torch.Tensor, RSSMState, dict[str, torch.Tensor]]:
+        """:meth:`WorldModel.loss_from_views` (eq. (6)) in the configured precision: the part ``--compile`` compiles."""
+        with self.autocast():
+            return self.world_model.loss_from_views(batch, view_online, view_momentum)
+
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One world-model update (eq. (6)) then one imagination + actor-critic update (eqs. (7)-(10))."""
         metrics = self.update_world_model(batch)[1]
@@ -189,7 +202,9 @@ class DreamerAgent(Agent):
         with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
             if self.explorer is not None:
-                reward = reward + cfg.intrinsic_scale * self.explorer.intrinsic_reward(feats[1:].detach(), update_norm)
+                with full_precision():  # the ensemble's spread in float32 under bf16 autocast
+                    bonus = self.explorer.intrinsic_reward(feats[1:].detach().float(), update_norm)
+                reward = reward + cfg.intrinsic_scale * bonus
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
             slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
@@ -210,15 +225,17 @@ class DreamerAgent(Agent):
         Returns ``(actor loss, critic loss, detached metrics)``: the part ``--compile`` compiles.
         """
         cfg = self.ac_cfg
-        imag = self.imagine(RSSMState(start_deter, start_stoch), cfg.imag_horizon)
-        feats = imag["features"]  # (H+1, N, F)
-        H, N = feats.shape[0] - 1, feats.shape[1]
-        check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats, (H + 1, N, self.world_model.rssm.feature_dim))
-        reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal, update_norm=True)
-        a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
-                                   cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
-        value = self.critic(feats[:-1].detach())  # (H, N)
-        c_loss = losses.critic_loss(value, target.detach(), weight)  # eq. (9)
+        with self.autocast():
+            imag = self.imagine(RSSMState(start_deter, start_stoch), cfg.imag_horizon)
+            feats = imag["features"]  # (H+1, N, F)
+            H, N = feats.shape[0] - 1, feats.shape[1]
+            check_shape(f"imagined features (H+1, N = {H + 1}, {N})", feats,
+                        (H + 1, N, self.world_model.rssm.feature_dim))
+            reward, slow_value, target, weight = self.imagined_targets(feats, is_terminal, update_norm=True)
+            a_loss = losses.actor_loss(imag["log_prob"], imag["entropy"], target, slow_value[:-1].detach(), weight,
+                                       cfg.actor_entropy, cfg.actor_grad)  # eq. (10)
+            value = self.critic(feats[:-1].detach())  # (H, N)
+            c_loss = losses.critic_loss(value, target.detach(), weight)  # eq. (9)
         metrics = {"actor/loss": a_loss.detach(), "critic/loss": c_loss.detach(), "critic/value": value.mean().detach(),
                    "actor/entropy": imag["entropy"].mean().detach(),
                    "actor/imag_reward": reward.mean().detach(),  # includes the exploration bonus, if any

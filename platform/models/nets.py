@@ -8,6 +8,7 @@ channels_last memory format (which oneDNN convolutions prefer on CPU).
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -161,17 +162,35 @@ class ConvDecoder(nn.Module):
         return self.net(x.contiguous(memory_format=torch.channels_last))
 
 
-def mlp(in_dim: int, out_dim: int, units: int, layers: int) -> nn.Sequential:
-    """``layers`` hidden Linear + ELU layers of width ``units``, then a Linear to ``out_dim``.
+def full_precision() -> torch.autocast:
+    """A context that turns bf16 autocast off (mixed precision's float32 islands: output layers, similarities)."""
+    return torch.autocast("cpu", enabled=False)
 
-    The ELUs save only their output for backward (see :func:`elu`).
+
+class FloatLinear(nn.Linear):
+    """``nn.Linear`` that computes in float32 also under bf16 autocast (``WorldModelConfig.precision``).
+
+    Mixed precision's output layers: logits, reward and continue means, values and the actor's mean and std keep
+    float32 resolution (a critic value near 16 would round to steps of 1/16 in bf16, whose 8-bit significand
+    resolves 3 decimal digits). Parameters and state_dict keys are those of ``nn.Linear``.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with full_precision():
+            return F.linear(x.float(), self.weight, self.bias)
+
+
+def mlp(in_dim: int, out_dim: int, units: int, layers: int) -> nn.Sequential:
+    """``layers`` hidden Linear + ELU layers of width ``units``, then a float32 Linear to ``out_dim``.
+
+    The ELUs save only their output for backward (see :func:`elu`); the output layer is a :class:`FloatLinear`.
     """
     modules: list[nn.Module] = []
     dim = in_dim
     for _ in range(layers):
         modules += [nn.Linear(dim, units), ELU()]
         dim = units
-    modules.append(nn.Linear(dim, out_dim))
+    modules.append(FloatLinear(dim, out_dim))
     return nn.Sequential(*modules)
 
 

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .nets import check_shape, elu
+from .nets import FloatLinear, check_shape, elu
 
 
 @dataclass
@@ -99,10 +99,10 @@ class RSSM(nn.Module):
         self.h_proj = nn.Linear(deter_dim, 3 * deter_dim + hidden_dim, bias=False)
         # (1b) prior MLP on h_t.
         self.prior_hidden = nn.Linear(deter_dim, hidden_dim)
-        self.prior_out = nn.Linear(hidden_dim, self.stoch_dim)
+        self.prior_out = FloatLinear(hidden_dim, self.stoch_dim)  # float32 logits under bf16 autocast
         # (1c) posterior MLP on (h_t, e_t): W_h h (inside h_proj) + W_e e + b.
         self.post_embed = nn.Linear(embed_dim, hidden_dim)
-        self.post_out = nn.Linear(hidden_dim, self.stoch_dim)
+        self.post_out = FloatLinear(hidden_dim, self.stoch_dim)
 
     @property
     def feature_dim(self) -> int:

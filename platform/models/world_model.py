@@ -21,7 +21,7 @@ from torch import nn
 
 from . import losses
 from .config import WorldModelConfig
-from .nets import ConvDecoder, ConvEncoder, check_shape, mlp, preprocess_images, random_crop
+from .nets import ConvDecoder, ConvEncoder, FloatLinear, check_shape, full_precision, mlp, preprocess_images, random_crop
 from .rssm import RSSM, RSSMState
 
 Representation = Literal["contrastive", "reconstruction"]
@@ -43,8 +43,8 @@ class WorldModel(nn.Module):
         self.continue_head = mlp(feat, 1, cfg.mlp_units, cfg.mlp_layers) if cfg.predict_continue else None
         if representation == "contrastive":
             # FCN1^1 on the online embedding, FCN for the model state, bilinear W for each term of eq. (3).
-            self.embed_proj = nn.Linear(self.encoder.out_dim, cfg.contrast_dim)
-            self.latent_proj = nn.Linear(feat, cfg.contrast_dim)
+            self.embed_proj = FloatLinear(self.encoder.out_dim, cfg.contrast_dim)
+            self.latent_proj = FloatLinear(feat, cfg.contrast_dim)
             self.w_embed = nn.Parameter(torch.eye(cfg.contrast_dim) + 0.01 * torch.randn(cfg.contrast_dim, cfg.contrast_dim))
             self.w_latent = nn.Parameter(torch.eye(cfg.contrast_dim) + 0.01 * torch.randn(cfg.contrast_dim, cfg.contrast_dim))
             # Enc^2, FCN1^2: EMA copies, never trained by gradients.
@@ -153,9 +153,10 @@ class WorldModel(nn.Module):
             group_ids = None
             if self.cfg.contrast_negatives == "sequence":
                 group_ids = torch.arange(B).repeat_interleave(T)
-            rep_loss, rep_metrics = losses.contrastive_loss(
-                self.embed_proj(embed_flat), self.latent_proj(features.flatten(0, 1)), key,
-                self.w_embed, self.w_latent, group_ids)
+            query_embed, query_latent = self.embed_proj(embed_flat), self.latent_proj(features.flatten(0, 1))
+            with full_precision():  # the (B*T)^2 similarities in float32 under bf16 autocast
+                rep_loss, rep_metrics = losses.contrastive_loss(query_embed, query_latent, key, self.w_embed,
+                                                                self.w_latent, group_ids)
             metrics.update({f"wm/{k}": v for k, v in rep_metrics.items()})
             metrics["wm/contrast_loss"] = rep_loss.detach()
         else:
