@@ -171,8 +171,8 @@ class FloatLinear(nn.Linear):
     """``nn.Linear`` that computes in float32 also under bf16 autocast (``WorldModelConfig.precision``).
 
     Mixed precision's output layers: logits, reward and continue means, values and the actor's mean and std keep
-    float32 resolution (a critic value near 16 would round to steps of 1/16 in bf16, whose 8-bit significand
-    resolves 3 decimal digits). Parameters and state_dict keys are those of ``nn.Linear``.
+    float32 resolution (bf16's 8-bit significand resolves about 2.4 decimal digits: a critic value between 8 and
+    16 would round to steps of 1/16). Parameters and state_dict keys are those of ``nn.Linear``.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
