@@ -203,7 +203,7 @@ class DreamerAgent(Agent):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
             if self.explorer is not None:
                 with full_precision():  # the ensemble's spread in float32 under bf16 autocast
-                    bonus = self.explorer.intrinsic_reward(feats[1:].detach().float(), update_norm)
+                    bonus = self.explorer.intrinsic_reward(feats[1:].detach(), update_norm)  # feats are float32
                 reward = reward + cfg.intrinsic_scale * bonus
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
