@@ -24,6 +24,7 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py --presets cpu --threads 2 --breakdown   # plus where the world-model time goes
     python benchmarks/train.py --presets cpu --threads 2 --compile     # plus the agent under torch.compile
     python benchmarks/train.py --presets cpu --threads 2 --compile --set world_model.precision=bfloat16   # mixed
+    python benchmarks/train.py --presets paper --device cuda --compile --compile-mode reduce-overhead   # on a GPU
 
 ``--breakdown`` adds, per preset, a second table: the world-model update split into its measured parts (the
 crop, the online encoder's forward + backward, the momentum encoder, the RSSM filter's forward + backward, and
@@ -37,6 +38,12 @@ matmul rate), so its column is then a baseline for the default update, not for t
 
 Like ``simreal train``, the benchmark first makes glibc keep freed memory
 (models/cpu_memory.py); both versions run under that setting.
+
+With ``--device cuda`` both versions, the batch and the matmul rate (2048^2 fp32 matmuls, at torch's default
+``float32_matmul_precision``, i.e. without TF32 unless ``--matmul-precision high``) move to the GPU, and every
+timed call ends with ``torch.cuda.synchronize()``. ``--compile-mode reduce-overhead`` compiles with CUDA graphs
+(benchmark only: graph outputs are overwritten by the next replay, which the training loop's pending metrics
+would not survive). ``--breakdown`` times oneDNN convolutions and stays on the CPU.
 
 This is a benchmark, not a test: it prints a table and asserts nothing.
 """
@@ -54,6 +61,7 @@ import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 from simreal.models import losses
+from simreal.models.agent_base import resolve_device
 from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
@@ -62,16 +70,27 @@ from simreal.models.nets import preprocess_images
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
+DEVICE = torch.device("cpu")  # main() sets it from --device
+
+
+def sync() -> None:
+    """Wait for the device's queued work (a no-op on the CPU, where every op returns when done)."""
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize(DEVICE)
+
+
 def matmul_rate_flops(n: int = 2048, seconds: float = 2.0, dtype: torch.dtype = torch.float32) -> float:
-    """Median FLOP/s of n x n matmuls (fp32 unless ``dtype``) over about ``seconds``."""
-    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    """Median FLOP/s of n x n matmuls (fp32 unless ``dtype``) on ``DEVICE`` over about ``seconds``."""
+    a, b = torch.randn(n, n, dtype=dtype, device=DEVICE), torch.randn(n, n, dtype=dtype, device=DEVICE)
     for _ in range(3):
         a @ b
+    sync()
     rates = []
     end = time.perf_counter() + seconds
     while time.perf_counter() < end or len(rates) < 5:
         t = time.perf_counter()
         a @ b
+        sync()
         rates.append(2 * n**3 / (time.perf_counter() - t))
     return statistics.median(rates)
 
@@ -80,10 +99,11 @@ def synthetic_batch(B: int, T: int, action_dim: int, seed: int = 0) -> dict[str,
     g = torch.Generator().manual_seed(seed)
     is_first = torch.zeros(B, T, dtype=torch.bool)
     is_first[:, 0] = True
-    return {"image": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=g),
-            "action": torch.rand(B, T, action_dim, generator=g) * 2 - 1,
-            "reward": torch.rand(B, T, generator=g), "is_first": is_first,
-            "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+    batch = {"image": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=g),
+             "action": torch.rand(B, T, action_dim, generator=g) * 2 - 1,
+             "reward": torch.rand(B, T, generator=g), "is_first": is_first,
+             "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+    return {k: v.to(DEVICE) for k, v in batch.items()}
 
 
 # ----- the straightforward version ----------------------------------------------------------------------------------
@@ -95,11 +115,12 @@ def naive_random_crop(images_u8: torch.Tensor, pad_px: int) -> torch.Tensor:
     same crops after the same seed.
     """
     n, height, width, _ = images_u8.shape
-    off_y = torch.randint(0, 2 * pad_px + 1, (n,))
-    off_x = torch.randint(0, 2 * pad_px + 1, (n,))
-    rows = (torch.arange(height)[None] + off_y[:, None] - pad_px).clamp(0, height - 1)
-    cols = (torch.arange(width)[None] + off_x[:, None] - pad_px).clamp(0, width - 1)
-    return images_u8[torch.arange(n)[:, None, None], rows[:, :, None], cols[:, None, :]]
+    device = images_u8.device
+    off_y = torch.randint(0, 2 * pad_px + 1, (n,)).to(device)
+    off_x = torch.randint(0, 2 * pad_px + 1, (n,)).to(device)
+    rows = (torch.arange(height, device=device)[None] + off_y[:, None] - pad_px).clamp(0, height - 1)
+    cols = (torch.arange(width, device=device)[None] + off_x[:, None] - pad_px).clamp(0, width - 1)
+    return images_u8[torch.arange(n, device=device)[:, None, None], rows[:, :, None], cols[:, None, :]]
 
 
 def naive_sequential(net: torch.nn.Sequential, x: torch.Tensor) -> torch.Tensor:
@@ -146,8 +167,8 @@ class Straightforward:
         view1 = naive_random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
         view2 = naive_random_crop(flat, cfg.crop_pad_px).unflatten(0, (B, T))
         w = self._weights()
-        deter = torch.zeros(B, rssm.deter_dim)
-        stoch = torch.zeros(B, rssm.stoch_dim)
+        deter = torch.zeros(B, rssm.deter_dim, device=images.device)
+        stoch = torch.zeros(B, rssm.stoch_dim, device=images.device)
         deters, stochs, kls, rewards, conts, embeds, keys, feats = [], [], [], [], [], [], [], []
         post_l, prior_l = [], []
         for t in range(T):
@@ -247,8 +268,10 @@ def median_seconds(fns: tuple[Callable[[], object], ...], repeats: int, warmup: 
     times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
         for fn, fn_times in zip(fns, times):
+            sync()
             t = time.perf_counter()
             fn()
+            sync()
             fn_times.append(time.perf_counter() - t)
     return [statistics.median(t) for t in times]
 
@@ -275,11 +298,11 @@ def print_row(r: dict) -> None:
 
 
 def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
-                 compiled: bool = False) -> list[dict]:
+                 compiled: bool = False, compile_mode: str | None = None) -> list[dict]:
     cfg = apply_overrides(get_preset(preset), overrides)
     B, T = cfg.loop.batch_size, cfg.loop.seq_len
     torch.manual_seed(0)
-    fast = make_agent("daydreaming", cfg, action_dim)
+    fast = make_agent("daydreaming", cfg, action_dim).to(DEVICE)
     slow_agent = copy.deepcopy(fast)
     naive = Straightforward(slow_agent)
     batch = synthetic_batch(B, T, action_dim)
@@ -292,7 +315,7 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     comp = None
     if compiled:
         comp = copy.deepcopy(fast)
-        comp.compile_updates()
+        comp.compile_updates(mode=compile_mode)
     post = fast.update_world_model(batch)[0]
     rows = []
     parts = {
@@ -308,6 +331,7 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
         if comp is not None:
             t = time.perf_counter()
             comp_fn()  # compiles the forward and backward graphs
+            sync()
             compile_s[part] = time.perf_counter() - t
         # On a shared machine the rate drifts: measure it right before and after each timing, use the mean.
         rate_before = matmul_rate_flops(seconds=0.5) if rate <= 0 else rate
@@ -426,14 +450,30 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true",
                         help="also time the agent under torch.compile (agent.compile_updates(); columns 'compiled s', "
                              "'c/floor', 'c speedup'); the first call of each part compiles, for minutes")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (both versions and the matmul rate)")
+    parser.add_argument("--compile-mode", default=None, choices=["default", "reduce-overhead", "max-autotune"],
+                        help="torch.compile mode of --compile (reduce-overhead: CUDA graphs, on a GPU)")
+    parser.add_argument("--matmul-precision", default=None, choices=["highest", "high", "medium"],
+                        help="torch.set_float32_matmul_precision (high: TF32 on a GPU); default: torch's")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
+    global DEVICE
+    try:
+        DEVICE = resolve_device(args.device, "--device")
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.breakdown and DEVICE.type != "cpu":
+        parser.error("--breakdown times oneDNN convolutions on the CPU; run it without --device cuda")
+    if args.matmul_precision is not None:
+        torch.set_float32_matmul_precision(args.matmul_precision)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     retained = False if args.no_retain_memory else retain_freed_memory()
     rate = matmul_rate_flops()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
+    where = (f"{torch.cuda.get_device_name(DEVICE)} (CUDA {torch.version.cuda}), float32 matmul precision "
+             f"{torch.get_float32_matmul_precision()}" if DEVICE.type == "cuda" else f"{torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {DEVICE}: {where}; "
           f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s; freed memory retained (mallopt): {retained}")
     if args.set:
         print(f"config overrides: {' '.join(args.set)}")
@@ -443,7 +483,7 @@ def main() -> None:
     rows = []
     for preset in args.presets:
         rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set),
-                             compiled=args.compile)
+                             compiled=args.compile, compile_mode=args.compile_mode)
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")

@@ -895,3 +895,62 @@ def test_compile_is_refused_for_drqv2():
     from simreal.models.train import TrainArgs
     with pytest.raises(ValueError, match="TrainArgs.compile"):
         TrainArgs(agent="drqv2", compile=True)
+
+
+# ----- devices ---------------------------------------------------------------------------------------------------------
+# This machine has no GPU, so the CUDA path itself is not run here. What --device cuda relies on is tested instead:
+# every tensor the updates, imagination and acting make at run time is made on the agent's device.
+
+@pytest.mark.parametrize("name, precision", [(a, "float32") for a in AGENTS] + [("daydreaming", "bfloat16")])
+def test_run_time_tensors_follow_the_agents_device(name, precision):
+    """A tensor made without ``device=`` (``torch.zeros(n)``) lands on torch's default device. With the default
+    set to ``meta`` while the agent lives on the CPU, such a tensor meets the agent's CPU tensors and raises "not
+    on the expected device", and a metric made that way comes back on ``meta``."""
+    cfg = get_preset("smoke")
+    cfg.world_model.precision = precision
+    if name == "daydreaming":
+        cfg.behavior.intrinsic_scale = 1.0  # the exploration ensemble too
+    torch.manual_seed(0)
+    agent = make_agent(name, cfg, action_dim=3)
+    batch = batch_for(name)
+    agent.update(batch)  # Adam makes its step counters on first use without a device, as it does on a GPU too
+    obs = {OBS_IMAGE: batch["image"][0, 0].numpy() if name != "drqv2" else batch["image"][0].numpy()}
+    default = torch.get_default_device()
+    torch.set_default_device("meta")
+    try:
+        metrics = agent.update(batch)
+        action, state = agent.act_numpy(obs, True, None, explore=True)
+        action, state = agent.act_numpy(obs, False, state, explore=False)
+        if name != "drqv2":
+            feats = agent.imagine(agent.initial_state(2)[0], 2)["features"]
+    finally:
+        torch.set_default_device(default)
+    assert agent.device == torch.device("cpu")
+    assert {k: v.device.type for k, v in metrics.items()} == {k: "cpu" for k in metrics}
+    assert action.shape == (3,) and np.isfinite(action).all()
+    if name != "drqv2":
+        assert feats.device.type == "cpu" and feats.shape[:2] == (3, 2)
+
+
+def test_gather_crop_equals_the_slice_crop():
+    images = torch.randint(0, 256, (7, 9, 11, 3), dtype=torch.uint8)
+    padded = pad_replicate(images, 4)
+    off_y, off_x = random_crop_offsets(7, 4, torch.Generator().manual_seed(3))
+    sliced = crop_padded(padded, 4, off_y, off_x, gather=False)
+    gathered = crop_padded(padded, 4, off_y, off_x, gather=True)
+    assert gathered.shape == sliced.shape == images.shape
+    assert torch.equal(gathered, sliced)
+    assert not torch.equal(sliced, images)  # the offsets did move some images
+
+
+def test_device_names_are_checked_with_one_line_errors():
+    from simreal.models.agent_base import resolve_device
+    from simreal.models.train import TrainArgs
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device(" CPU ") == torch.device("cpu") == resolve_device("cpu:0")
+    for bad in ("gpu", "mps", ""):
+        with pytest.raises(ValueError, match=r"^TrainArgs.device must be 'cpu', 'cuda', 'cuda:N' or 'auto'"):
+            TrainArgs(device=bad)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match=r"^TrainArgs.device='cuda', but this torch .* sees no CUDA GPU"):
+            TrainArgs(device="cuda")

@@ -55,9 +55,12 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
     if agent != "drqv2":
         assert {"wm/loss", "wm/kl", "wm/reward_nll"} <= keys
     assert list((run_dir / "tb").glob("events.out.tfevents.*"))
-    # Re-running with the same run dir resumes (and, with more episodes, continues).
+    assert saved["args"]["device"] == "cpu"
+    # Re-running with the same run dir resumes (and, with more episodes, continues), here with --device auto:
+    # the CPU on this machine; on a GPU machine, a CPU run resumed on the GPU.
     capsys.readouterr()
-    summary2 = run_train(smoke_args(run_dir, agent, train_episodes=3))
+    summary2 = run_train(smoke_args(run_dir, agent, train_episodes=3, device="auto"))
+    assert json.loads((run_dir / "config.json").read_text())["args"]["device"] == "auto"
     out = capsys.readouterr().out
     assert f"resuming from step {counters['env_steps']}" in out
     assert summary2["counters"]["train_episodes"] == 3

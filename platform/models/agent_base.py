@@ -11,6 +11,30 @@ from torch import nn
 from simreal.constants import OBS_IMAGE
 
 
+def resolve_device(name: str, field: str = "device") -> torch.device:
+    """``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA where torch sees a GPU, else the CPU) -> a device.
+
+    Raises a one-line ``ValueError`` naming ``field`` for another name or a CUDA device this torch cannot use.
+    """
+    text = str(name).strip().lower()
+    if text == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ValueError(f"{field} must be 'cpu', 'cuda', 'cuda:N' or 'auto', got {name!r}")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"{field}={name!r}, but this torch ({torch.__version__}) sees no CUDA GPU; "
+                             f"use 'cpu' (or 'auto')")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"{field}={name!r}, but torch sees {torch.cuda.device_count()} CUDA GPU(s)")
+        return device
+    return torch.device("cpu")
+
+
 def _clip_and_step(optimizer: torch.optim.Optimizer, params: list[nn.Parameter], clip_norm: float) -> torch.Tensor:
     """Clip the global gradient norm of ``params`` and step; returns the pre-clip norm (tensor, no sync)."""
     norm = torch.nn.utils.clip_grad_norm_(params, clip_norm)
@@ -28,6 +52,11 @@ class Agent(nn.Module):
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self.frozen: tuple[str, ...] = ()
         self.register_buffer("update_count", torch.zeros((), dtype=torch.long))
+
+    @property
+    def device(self) -> torch.device:
+        """Where the agent's weights live (``agent.to(device)`` moves them); batches and observations go there."""
+        return self.update_count.device
 
     # ----- parts and freezing ------------------------------------------------------------------------------------
     def parts(self) -> dict[str, list[nn.Module]]:
@@ -60,11 +89,11 @@ class Agent(nn.Module):
     @torch.no_grad()
     def act_numpy(self, obs: dict[str, np.ndarray], is_first: bool, state: Any, explore: bool,
                   ) -> tuple[np.ndarray, Any]:
-        """Single unbatched env observation -> action (A,) float32, new state."""
-        image = torch.from_numpy(np.ascontiguousarray(obs[OBS_IMAGE]))[None]
-        first = torch.tensor([is_first])
+        """Single unbatched env observation -> action (A,) float32 (on the CPU), new state (on the agent's device)."""
+        image = torch.from_numpy(np.ascontiguousarray(obs[OBS_IMAGE]))[None].to(self.device)
+        first = torch.tensor([is_first], device=self.device)
         action, state = self.act({OBS_IMAGE: image}, first, state, explore)
-        return action[0].numpy().astype(np.float32), state
+        return action[0].cpu().numpy().astype(np.float32), state
 
     # ----- updates -----------------------------------------------------------------------------------------------
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

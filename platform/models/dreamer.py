@@ -70,7 +70,7 @@ class DreamerAgent(Agent):
         self._wm_loss = self.world_model_loss
         self._behavior_losses = self.behavior_losses
 
-    def compile_updates(self, eager_random: bool = False) -> None:
+    def compile_updates(self, eager_random: bool = False, mode: str | None = None) -> None:
         """Compile the world-model loss and the imagination losses with ``torch.compile`` (inductor).
 
         The forward and backward graphs are compiled on the first update (minutes for the cpu preset, cached on disk
@@ -78,11 +78,14 @@ class DreamerAgent(Agent):
         but by default random draws inside the compiled code (the latent samples, the actor's noise) come from
         inductor's own generator, so a compiled run does not repeat an eager run's numbers (seeded compiled runs
         repeat each other). ``eager_random=True`` (inductor's ``fallback_random``) draws them as eager code does, so
-        that the compiled update matches the eager one to float rounding (tested).
+        that the compiled update matches the eager one to float rounding (tested). ``mode`` is torch.compile's
+        (``"reduce-overhead"``: CUDA graphs on a GPU, whose outputs the next update overwrites; for benchmarks).
         """
         options = {"fallback_random": True} if eager_random else None
-        self._wm_loss = torch.compile(self.world_model_loss, dynamic=False, options=options)
-        self._behavior_losses = torch.compile(self.behavior_losses, dynamic=False, options=options)
+        if mode is not None and options is not None:
+            raise ValueError("compile_updates: eager_random and mode cannot be combined (torch.compile takes one)")
+        self._wm_loss = torch.compile(self.world_model_loss, dynamic=False, options=options, mode=mode)
+        self._behavior_losses = torch.compile(self.behavior_losses, dynamic=False, options=options, mode=mode)
 
     def parts(self) -> dict[str, list[nn.Module]]:
         out = {**self.world_model.parts(), "actor": [self.actor], "critic": [self.critic]}
@@ -108,7 +111,7 @@ class DreamerAgent(Agent):
 
     # ----- acting ------------------------------------------------------------------------------------------------
     def initial_state(self, batch: int) -> tuple[RSSMState, torch.Tensor]:
-        return self.world_model.rssm.initial(batch), torch.zeros(batch, self.action_dim)
+        return self.world_model.rssm.initial(batch), torch.zeros(batch, self.action_dim, device=self.device)
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], is_first: torch.Tensor, state: tuple[RSSMState, torch.Tensor] | None,
@@ -128,9 +131,10 @@ class DreamerAgent(Agent):
     def autocast(self) -> torch.autocast:
         """The updates' forward-pass context: bf16 autocast with ``WorldModelConfig.precision='bfloat16'``, else off.
 
-        Backward passes and optimizer steps run outside it, on the float32 weights (mixed precision).
+        Backward passes and optimizer steps run outside it, on the float32 weights (mixed precision). The autocast
+        is that of the agent's device (``cpu`` or ``cuda``).
         """
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.wm_cfg.precision == "bfloat16")
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.wm_cfg.precision == "bfloat16")
 
     def world_model_loss(self, batch: dict[str, torch.Tensor], view_online: torch.Tensor,
                          view_momentum: torch.Tensor | None) -> tuple[torch.Tensor, RSSMState, dict[str, torch.Tensor]]:
@@ -202,7 +206,7 @@ class DreamerAgent(Agent):
         with torch.set_grad_enabled(cfg.actor_grad == "dynamics"):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
             if self.explorer is not None:
-                with full_precision():  # the ensemble's spread in float32 under bf16 autocast
+                with full_precision(feats.device.type):  # the ensemble's spread in float32 under bf16 autocast
                     bonus = self.explorer.intrinsic_reward(feats[1:].detach(), update_norm)  # feats are float32
                 reward = reward + cfg.intrinsic_scale * bonus
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)

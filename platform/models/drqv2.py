@@ -173,6 +173,6 @@ class DrQV2Agent(Agent):
         with torch.no_grad():
             for p, p_t in zip(self.critic.parameters(), self.critic_target.parameters()):
                 p_t.lerp_(p, cfg.critic_tau)
-        metrics["actor/std"] = torch.tensor(std)
+        metrics["actor/std"] = torch.tensor(std, device=self.device)
         self.update_count += 1
         return metrics

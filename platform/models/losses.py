@@ -37,7 +37,7 @@ def kl_loss(post_logits: torch.Tensor, prior_logits: torch.Tensor, balance: floa
     """
     kl_prior_side = categorical_kl(post_logits.detach(), prior_logits).mean()
     kl_post_side = categorical_kl(post_logits, prior_logits.detach()).mean()
-    free = torch.as_tensor(free_nats, dtype=kl_prior_side.dtype)
+    free = torch.as_tensor(free_nats, dtype=kl_prior_side.dtype, device=kl_prior_side.device)
     loss = balance * torch.maximum(kl_prior_side, free) + (1.0 - balance) * torch.maximum(kl_post_side, free)
     return loss, kl_prior_side.detach()
 
@@ -61,7 +61,7 @@ def infonce_loss(query: torch.Tensor, key: torch.Tensor, weight: torch.Tensor,
         same = group_ids[:, None] == group_ids[None, :]
         logits = logits.masked_fill(~same, float("-inf"))
     logits = logits - logits.max(1, keepdim=True).values.detach()
-    labels = torch.arange(query.shape[0])
+    labels = torch.arange(query.shape[0], device=query.device)
     loss = F.cross_entropy(logits, labels)
     accuracy = (logits.argmax(1) == labels).float().mean()
     return loss, accuracy.detach()

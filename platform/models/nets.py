@@ -14,9 +14,13 @@ from torch import nn
 
 def random_crop_offsets(n: int, pad_px: int, generator: torch.Generator | None = None,
                         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-image integer offsets (n,), (n,) in [0, 2 * pad_px] of a random crop: DrQ's random shift."""
-    off_y = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator)
-    off_x = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator)
+    """Per-image integer offsets (n,), (n,) in [0, 2 * pad_px] of a random crop: DrQ's random shift.
+
+    Drawn on the CPU (from ``generator`` or torch's CPU generator) whatever device the images are on, so a
+    seeded run crops the same way on every device.
+    """
+    off_y = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator, device="cpu")
+    off_x = torch.randint(0, 2 * pad_px + 1, (n,), generator=generator, device="cpu")
     return off_y, off_x
 
 
@@ -38,16 +42,27 @@ def pad_replicate(images: torch.Tensor, pad_px: int) -> torch.Tensor:
     return out
 
 
-def crop_padded(padded: torch.Tensor, pad_px: int, off_y: torch.Tensor, off_x: torch.Tensor) -> torch.Tensor:
+def crop_padded(padded: torch.Tensor, pad_px: int, off_y: torch.Tensor, off_x: torch.Tensor,
+                gather: bool | None = None) -> torch.Tensor:
     """Crop image n of ``padded`` (N, H + 2p, W + 2p, C) at (off_y[n], off_x[n]) back to (N, H, W, C).
 
-    One slice per image, stacked: each slice is H contiguous rows of W * C
-    values, so the copy runs at memcpy speed (per-pixel advanced indexing of the
-    same crop was about 10x slower on uint8).
+    On the CPU (``gather=None`` there, or ``False``): one slice per image, stacked; each slice is H contiguous
+    rows of W * C values, so the copy runs at memcpy speed (per-pixel advanced indexing of the same crop was
+    about 10x slower on uint8). On an accelerator (``gather=None`` there, or ``True``): one advanced-indexing
+    gather, a single kernel instead of N slice copies. Both give the same crops (tested). The offsets may live
+    on the CPU (they are drawn there, from torch's CPU generator, whatever the images' device).
     """
     height, width = padded.shape[1] - 2 * pad_px, padded.shape[2] - 2 * pad_px
-    return torch.stack([padded[i, y:y + height, x:x + width]
-                        for i, (y, x) in enumerate(zip(off_y.tolist(), off_x.tolist()))])
+    if gather is None:
+        gather = padded.device.type != "cpu"
+    if not gather:
+        return torch.stack([padded[i, y:y + height, x:x + width]
+                            for i, (y, x) in enumerate(zip(off_y.tolist(), off_x.tolist()))])
+    device = padded.device
+    rows = off_y.to(device)[:, None] + torch.arange(height, device=device)  # (N, H)
+    cols = off_x.to(device)[:, None] + torch.arange(width, device=device)  # (N, W)
+    index = torch.arange(padded.shape[0], device=device)[:, None, None]
+    return padded[index, rows[:, :, None], cols[:, None, :]]
 
 
 def random_crop(images: torch.Tensor, pad_px: int, generator: torch.Generator | None = None, views: int = 1,
@@ -162,9 +177,10 @@ class ConvDecoder(nn.Module):
         return self.net(x.contiguous(memory_format=torch.channels_last))
 
 
-def full_precision() -> torch.autocast:
-    """A context that turns bf16 autocast off (mixed precision's float32 islands: output layers, similarities)."""
-    return torch.autocast("cpu", enabled=False)
+def full_precision(device_type: str) -> torch.autocast:
+    """A context that turns bf16 autocast off on ``device_type`` ("cpu", "cuda"; a tensor's ``device.type``):
+    mixed precision's float32 islands (output layers, similarities)."""
+    return torch.autocast(device_type, enabled=False)
 
 
 class FloatLinear(nn.Linear):
@@ -176,7 +192,7 @@ class FloatLinear(nn.Linear):
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        with full_precision():
+        with full_precision(x.device.type):
             return F.linear(x.float(), self.weight, self.bias)
 
 

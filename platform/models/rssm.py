@@ -66,7 +66,7 @@ def sample_straight_through(logits: torch.Tensor, unimix: float = 0.0, generator
         logits = probs.log()
     with torch.no_grad():
         cdf = probs.cumsum(-1)
-        uniform = torch.rand(probs.shape[:-1] + (1,), generator=generator, dtype=probs.dtype)
+        uniform = torch.rand(probs.shape[:-1] + (1,), generator=generator, dtype=probs.dtype, device=probs.device)
         index = (cdf <= uniform * cdf[..., -1:]).sum(-1, keepdim=True).clamp_(max=probs.shape[-1] - 1)
         onehot = torch.zeros_like(probs).scatter_(-1, index, 1.0)
     return onehot + probs - probs.detach(), logits
@@ -109,7 +109,8 @@ class RSSM(nn.Module):
         return self.deter_dim + self.stoch_dim
 
     def initial(self, batch: int) -> RSSMState:
-        return RSSMState(torch.zeros(batch, self.deter_dim), torch.zeros(batch, self.stoch_dim))
+        device = self.prior_out.weight.device
+        return RSSMState(torch.zeros(batch, self.deter_dim, device=device), torch.zeros(batch, self.stoch_dim, device=device))
 
     # ----- eq. (1a) -------------------------------------------------------------------------------------------
     def _gru(self, x_proj: torch.Tensor, h_proj: torch.Tensor, deter: torch.Tensor) -> torch.Tensor:

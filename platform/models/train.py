@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from .agent_base import Agent
+from .agent_base import Agent, resolve_device
 from .agents import make_agent
 from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_camera, find_checkpoint,
                          load_checkpoint, save_checkpoint)
@@ -75,6 +75,9 @@ class TrainArgs:
     re-allocating large tensors every update (4-7% of a cpu-preset update, ~12% of a paper-preset one)."""
     progress: bool = True
     """Show a rich progress bar."""
+    device: str = "cpu"
+    """Where the agent's weights and updates live: cpu, cuda, cuda:N, or auto (CUDA where torch sees a GPU).
+    Rollouts step the envs on the CPU either way; observations go to the device and actions come back."""
     compile: bool = False
     """Compile the daydreaming / dreamerv2 update with torch.compile (DreamerAgent.compile_updates): ~18% faster
     updates on the cpu preset after a few minutes of compiling on the first update (cached on disk afterwards); its
@@ -87,6 +90,7 @@ class TrainArgs:
             raise ValueError(f"TrainArgs.train_episodes must be >= 0, got {self.train_episodes=}")
         if self.compile and self.agent == "drqv2":
             raise ValueError("TrainArgs.compile: only daydreaming and dreamerv2 compile their updates, got agent 'drqv2'")
+        resolve_device(self.device, "TrainArgs.device")
         self.run_dir = Path(self.run_dir)
         self.freeze = tuple(self.freeze)
         self.set = tuple(self.set)
@@ -109,9 +113,9 @@ def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] 
     return make
 
 
-def to_torch_batch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """numpy replay batch -> torch tensors (no copies where the dtype already matches)."""
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
+def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """numpy replay batch -> torch tensors on ``device`` (on the CPU, no copies where the dtype already matches)."""
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
 
 
 def agent_policy(agent: Agent, explore: bool) -> Callable[[dict[str, np.ndarray], bool, Any], tuple[np.ndarray, Any]]:
@@ -121,13 +125,19 @@ def agent_policy(agent: Agent, explore: bool) -> Callable[[dict[str, np.ndarray]
     return policy
 
 
-def _rng_state() -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "python": random.getstate()}
+def _rng_state(device: torch.device) -> dict[str, Any]:
+    state = {"torch": torch.get_rng_state(), "python": random.getstate()}
+    if device.type == "cuda":  # the latent samples and the actor's noise of updates on the GPU
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
 
 
-def _set_rng_state(state: dict[str, Any]) -> None:
+def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
+    """Restore the generators of :func:`_rng_state`; a run resumed on another device kind keeps the CPU ones."""
     torch.set_rng_state(state["torch"])
     random.setstate(state["python"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
 
 
 def seed_everything(seed: int) -> None:
@@ -164,8 +174,10 @@ class Trainer:
 
     def __init__(self, cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path,
                  seed: int, init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
-                 progress: bool = True, print_fn: Callable[[str], None] = print, compile_updates: bool = False):
+                 progress: bool = True, print_fn: Callable[[str], None] = print, compile_updates: bool = False,
+                 device: torch.device | str = "cpu"):
         self.cfg, self.agent_name, self.run_dir, self.seed = cfg, agent_name, Path(run_dir), seed
+        self.device = resolve_device(device, "Trainer device")
         self.make_env, self.make_eval_env = make_env, make_eval_env
         self.meta = dict(meta or {})
         self.print = print_fn
@@ -185,7 +197,7 @@ class Trainer:
         self.counters = {"env_steps": 0, "prefill_episodes": 0, "pretrain_updates": 0, "train_episodes": 0,
                          "updates": 0}
         seed_everything(seed)
-        self.agent = make_agent(agent_name, cfg, self.action_dim, self.image_hw)
+        self.agent = make_agent(agent_name, cfg, self.action_dim, self.image_hw).to(self.device)
         self.replay = Replay(cfg.loop.replay_capacity_steps, seed=seed, action_dim=self.action_dim)
         self.resumed_from: int | None = None
         ckpt_file = find_checkpoint(self.run_dir)
@@ -215,7 +227,7 @@ class Trainer:
         self.agent.load_optimizer_state(ckpt["optim"])
         self.counters.update(ckpt["counters"])
         self.replay = Replay.load(self.run_dir / REPLAY_DIR, ckpt["replay"], self.action_dim)
-        _set_rng_state(ckpt["rng"])
+        _set_rng_state(ckpt["rng"], self.device)
         self.resumed_from = int(self.counters["env_steps"])
         self.print(f"resuming from step {self.counters['env_steps']} (env steps; "
                    f"{self.counters['train_episodes']} training episodes, {self.counters['updates']} updates, "
@@ -234,7 +246,7 @@ class Trainer:
             "model": self.agent.state_dict(),
             "optim": self.agent.optimizer_state(),
             "counters": dict(self.counters),
-            "rng": _rng_state(),
+            "rng": _rng_state(self.device),
             "replay": manifest,
         }
         path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload)
@@ -246,8 +258,8 @@ class Trainer:
         loop = self.cfg.loop
         if self.agent_name == "drqv2":
             return to_torch_batch(self.replay.sample_nstep(self.cfg.drq.batch_size, self.cfg.drq.n_step,
-                                                           self.cfg.drq.discount))
-        return to_torch_batch(self.replay.sample_sequences(loop.batch_size, loop.seq_len))
+                                                           self.cfg.drq.discount), self.device)
+        return to_torch_batch(self.replay.sample_sequences(loop.batch_size, loop.seq_len), self.device)
 
     def _update(self) -> None:
         metrics = self.agent.update(self._sample_batch())
@@ -352,10 +364,10 @@ class Trainer:
 
 def train(cfg: Config, agent_name: str, make_env: EnvFactory, make_eval_env: EnvFactory, run_dir: Path, seed: int = 0,
           init: Path | None = None, freeze: tuple[str, ...] = (), meta: dict[str, Any] | None = None,
-          progress: bool = True, compile_updates: bool = False) -> dict[str, Any]:
+          progress: bool = True, compile_updates: bool = False, device: torch.device | str = "cpu") -> dict[str, Any]:
     """Run (or resume) the protocol in ``run_dir`` with envs from the given factories; returns a summary."""
     trainer = Trainer(cfg, agent_name, make_env, make_eval_env, run_dir, seed, init, freeze, meta, progress,
-                      compile_updates=compile_updates)
+                      compile_updates=compile_updates, device=device)
     try:
         return trainer.run()
     finally:
@@ -398,7 +410,7 @@ def run_train(args: TrainArgs) -> dict[str, Any]:
     meta = {"env": args.env, "gap": args.gap, "env_kwargs": dict(args.env_kwargs),
             "max_episode_steps": cfg.loop.max_episode_steps, "seed": args.seed, "preset": cfg.preset}
     return train(cfg, args.agent, make, make, run_dir, args.seed, args.init, args.freeze, meta, args.progress,
-                 compile_updates=args.compile)
+                 compile_updates=args.compile, device=args.device)
 
 
 def main() -> None:

@@ -152,9 +152,9 @@ class WorldModel(nn.Module):
                 key = self.momentum_proj(self.momentum_encoder(view_momentum))  # (B*T, Dc)
             group_ids = None
             if self.cfg.contrast_negatives == "sequence":
-                group_ids = torch.arange(B).repeat_interleave(T)
+                group_ids = torch.arange(B, device=embed_flat.device).repeat_interleave(T)
             query_embed, query_latent = self.embed_proj(embed_flat), self.latent_proj(features.flatten(0, 1))
-            with full_precision():  # the (B*T)^2 similarities in float32 under bf16 autocast
+            with full_precision(key.device.type):  # the (B*T)^2 similarities in float32 under bf16 autocast
                 rep_loss, rep_metrics = losses.contrastive_loss(query_embed, query_latent, key, self.w_embed,
                                                                 self.w_latent, group_ids)
             metrics.update({f"wm/{k}": v for k, v in rep_metrics.items()})
