@@ -862,7 +862,6 @@ def test_bfloat16_mixed_precision_runs_bf16_layers_and_keeps_float32_islands(nam
     bf16 = make_agent(name, cfg16, batch["action"].shape[-1])
     wm = bf16.world_model
     watched = {"encoder conv 1": (wm.encoder.net[0], torch.bfloat16),
-               "rssm gru_x": (wm.rssm.gru_x, torch.bfloat16),
                "critic hidden": (bf16.critic.net[0], torch.bfloat16),
                "rssm post_out": (wm.rssm.post_out, torch.float32),
                "rssm prior_out": (wm.rssm.prior_out, torch.float32),
@@ -872,12 +871,18 @@ def test_bfloat16_mixed_precision_runs_bf16_layers_and_keeps_float32_islands(nam
     seen: dict[str, set] = {key: set() for key in watched}
     for key, (module, _) in watched.items():
         module.register_forward_hook(lambda mod, inp, out, key=key: seen[key].add(out.dtype))
+    gru_seen: set[tuple[int, torch.dtype]] = set()  # (rows, dtype) of the GRU's input layer
+    wm.rssm.gru_x.register_forward_hook(lambda mod, inp, out: gru_seen.add((out.shape[0], out.dtype)))
+    B, T = batch["action"].shape[:2]
     metrics = {}
     for tag, agent in (("fp32", fp32), ("bf16", bf16)):
         torch.manual_seed(1)
         metrics[tag] = agent.update(batch)
     for key, (_, dtype) in watched.items():
         assert seen[key] == {dtype}, f"{key}: outputs {seen[key]}, expected {dtype}"
+    # The filter's recurrence (B rows a step) stays float32, where small bf16 matmuls are slower; imagination's
+    # (B*T rows a step) runs in bf16.
+    assert gru_seen == {(B, torch.float32), (B * T, torch.bfloat16)}, gru_seen
     float_state = list(bf16.parameters()) + [p.grad for p in bf16.parameters() if p.grad is not None] + [
         v for opt in bf16.optimizers.values() for st in opt.state.values() for v in st.values() if v.ndim > 0]
     assert float_state and all(t.dtype == torch.float32 for t in float_state)
@@ -886,7 +891,7 @@ def test_bfloat16_mixed_precision_runs_bf16_layers_and_keeps_float32_islands(nam
     assert float(metrics["bf16"]["wm/loss"]) != float(metrics["fp32"]["wm/loss"])  # bf16 did round somewhere
     # acting stays float32 and sees no autocast
     _, (latent, _) = bf16.act({OBS_IMAGE: batch["image"][:, 0]}, batch["is_first"][:, 0], None, explore=False)
-    assert latent.deter.dtype == torch.float32 and seen["rssm gru_x"] == {torch.bfloat16, torch.float32}
+    assert latent.deter.dtype == torch.float32 and gru_seen == {(B, torch.float32), (B * T, torch.bfloat16)}
     with pytest.raises(ValueError, match="WorldModelConfig.precision must be 'float32' or 'bfloat16'"):
         config_mod.WorldModelConfig(precision="float16")
 

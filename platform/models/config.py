@@ -114,8 +114,10 @@ class WorldModelConfig:
     """Precision of the world-model and actor-critic updates (DayDreaming, DreamerV2). 'bfloat16' is mixed precision,
     as DreamerV2 trains (its ``precision: 16``, in float16): the updates' forward passes run under bf16 autocast
     (convs and matmuls in bf16), while the weights, the optimizer state, the GRU state h_t, every output layer
-    (logits, means, values), the InfoNCE similarities and every loss stay float32 (nets.FloatLinear). Acting stays
-    float32. On CPUs with AMX (bf16 matmuls ~7x float32) it is ~1.5x faster under --compile (benchmarks/train.py)."""
+    (logits, means, values), the InfoNCE similarities and every loss stay float32 (nets.FloatLinear). So does the
+    posterior filter's recurrence over T (B rows a step; bf16 matmuls that small ran slower than float32 here), while
+    imagination (B*T rows a step) runs in bf16. Acting stays float32. On CPUs with AMX (bf16 matmuls ~7x float32 at
+    2048^2) it is ~1.5x faster under --compile (benchmarks/train.py)."""
 
     def __post_init__(self) -> None:
         _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .nets import FloatLinear, check_shape, elu
+from .nets import FloatLinear, check_shape, elu, full_precision
 
 
 @dataclass
@@ -178,21 +178,26 @@ class RSSM(nn.Module):
         emb_proj = self.post_embed(embed)  # (B, T, hidden)
         D = self.deter_dim
         deter, stoch = state.deter, state.stoch
-        h_all = F.linear(deter, self.h_proj.weight)  # (B, 3D + hidden) for the initial state
         deters, stochs, post_logits = [], [], []
-        for t in range(T):
-            k = keep[:, t, None]
-            # A reset (is_first) zeroes h_{t-1}, its projection (no bias) and z_{t-1}.
-            deter, stoch, h_all = deter * k, stoch * k, h_all * k
-            x = elu(self.in_stoch(stoch) + act_proj[:, t])
-            deter = self._gru(self.gru_x(x), h_all[:, : 3 * D], deter)
-            h_all = F.linear(deter, self.h_proj.weight)
-            logits = self.post_out(elu(h_all[:, 3 * D:] + emb_proj[:, t])).unflatten(-1, (self.groups, self.classes))
-            sample, logits = sample_straight_through(logits, self.unimix)
-            stoch = sample.flatten(-2)
-            deters.append(deter)
-            stochs.append(stoch)
-            post_logits.append(logits)
+        # The recurrence multiplies (B, .) matrices, B = 16 in the cpu preset: at that size bf16 matmuls ran 3x slower
+        # than float32 on this CPU (the filter's forward + backward took 40 ms instead of 28), so it stays float32
+        # under bf16 autocast; the projections above and the prior below, batched over B*T, keep the autocast.
+        with full_precision(embed.device.type):
+            h_all = F.linear(deter, self.h_proj.weight)  # (B, 3D + hidden) for the initial state
+            for t in range(T):
+                k = keep[:, t, None]
+                # A reset (is_first) zeroes h_{t-1}, its projection (no bias) and z_{t-1}.
+                deter, stoch, h_all = deter * k, stoch * k, h_all * k
+                x = elu(self.in_stoch(stoch) + act_proj[:, t])
+                deter = self._gru(self.gru_x(x), h_all[:, : 3 * D], deter)
+                h_all = F.linear(deter, self.h_proj.weight)
+                logits = self.post_out(elu(h_all[:, 3 * D:] + emb_proj[:, t])).unflatten(-1, (self.groups,
+                                                                                              self.classes))
+                sample, logits = sample_straight_through(logits, self.unimix)
+                stoch = sample.flatten(-2)
+                deters.append(deter)
+                stochs.append(stoch)
+                post_logits.append(logits)
         deter_bt = torch.stack(deters, 1)  # (B, T, D)
         post = RSSMState(deter_bt, torch.stack(stochs, 1))
         prior_logits = mix_logits(self.prior_logits(deter_bt), self.unimix)  # (B, T, G, C), batched over T
