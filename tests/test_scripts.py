@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import pathlib
+import sys
 
 import pytest
 
@@ -36,3 +37,20 @@ def test_learning_curve_reads_a_run_dir_or_a_kept_metrics_file(tmp_path):
     kept.write_text("{}\n")
     assert plot.metrics_file(run_dir) == run_dir / "metrics.jsonl"
     assert plot.metrics_file(kept) == kept
+
+
+def test_gpu_check_passes_on_the_cpu_and_refuses_a_missing_gpu(capsys, monkeypatch):
+    """scripts/gpu_check.py, the GPU machine's first check, as a dry run on the CPU: every check passes there (the
+    agents learn, act and round-trip their weights), and asking for CUDA where torch sees none is a one-line error."""
+    import torch
+
+    gpu_check = load_script("gpu_check")
+    monkeypatch.setattr(sys, "argv", ["gpu_check.py", "--device", "cpu"])
+    assert gpu_check.main() == 0
+    out = capsys.readouterr().out
+    assert "FAIL" not in out and "19 of 19 checks passed" in out, out
+    if not torch.cuda.is_available():
+        monkeypatch.setattr(sys, "argv", ["gpu_check.py"])
+        with pytest.raises(SystemExit):
+            gpu_check.main()
+        assert "sees no CUDA GPU" in capsys.readouterr().err
