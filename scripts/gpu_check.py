@@ -19,7 +19,6 @@ Prints one line per check and exits 1 if any failed. Needs only torch and numpy:
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 
 import numpy as np
@@ -89,7 +88,7 @@ def check_agent(name: str, precision: str, device: torch.device) -> list[tuple[s
                 isinstance(action, np.ndarray) and action.dtype == np.float32 and action.shape == (3,)
                 and bool(np.all(np.abs(action) <= 1.0)) and state_ok, f"action {np.round(action, 4)}"))
     cpu_agent = make_agent(name, cfg, action_dim=3)
-    cpu_agent.load_state_dict({k: v.cpu() for k, v in copy.deepcopy(agent.state_dict()).items()})
+    cpu_agent.load_state_dict(agent.state_dict())  # copies across devices, as a checkpoint load does
     pairs = []  # (device result, CPU result) of deterministic computations
     if name == "drqv2":  # its policy-mode action is deterministic
         pairs.append(tuple(torch.from_numpy(a.act_numpy({OBS_IMAGE: image}, True, None, explore=False)[0])
