@@ -88,6 +88,22 @@ def test_compiled_smoke_run_trains_end_to_end(tmp_path):
     assert load_checkpoint(run_dir)["counters"] == counters
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_bf16_on_a_cpu_without_native_bf16_warns(native, tmp_path, capsys, monkeypatch):
+    """world_model.precision=bfloat16 trains either way; where torch reports neither AMX nor AVX512-BF16 the run
+    says in one line that its bf16 matmuls are emulated (slower than float32), and says nothing where it does."""
+    import simreal.models.train as train_module
+
+    monkeypatch.setattr(train_module, "cpu_has_native_bf16", lambda: native)
+    summary = run_train(smoke_args(tmp_path / "bf16", train_episodes=0, set=("world_model.precision=bfloat16",)))
+    assert summary["counters"]["pretrain_updates"] > 0
+    warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning:")]
+    if native:
+        assert warnings == []
+    else:
+        assert len(warnings) == 1 and "precision='bfloat16'" in warnings[0] and "AMX" in warnings[0]
+
+
 def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
     run_dir = tmp_path / "killed"
     code = ("import sys, torch; torch.set_num_threads(1); from simreal.models.train import main; "

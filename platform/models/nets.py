@@ -89,25 +89,32 @@ def preprocess_images(images_u8: torch.Tensor) -> torch.Tensor:
 
 
 class _ELUFunction(torch.autograd.Function):
-    """ELU (alpha = 1) as exp(min(x, 0)) - 1 + max(x, 0), with the backward computed from the output.
+    """ELU (alpha = 1) that saves its output, not its input, and differentiates from it in one kernel.
 
-    torch's ELU evaluates ``expm1``, which on this AVX2 CPU build is about 3x
-    slower than ``exp``; ELU was 12% of a cpu-preset update. Using ``exp`` and
-    subtracting 1 costs at most ~6e-8 absolute error near 0 (tested against
-    ``F.elu``). The gradient is 1 for x > 0 and exp(x) = out + 1 otherwise,
-    i.e. ``min(out, 0) + 1``, so only the output is saved (like an in-place ELU).
+    The forward is torch's fused ELU kernel; the backward is
+    ``aten.elu_backward(..., is_result=True)``: 1 where out > 0, else
+    exp(x) = out + 1, one pass over the tensors. Saving the output lets the
+    pre-activation (a conv or linear output no other backward needs) be freed,
+    as an in-place ELU would. This replaced an exp-based form,
+    ``exp(min(x, 0)) - 1 + max(x, 0)`` with a two-op backward, which had been
+    faster on the machine of 2026-12-13 (its ``expm1`` ran ~3x slower than
+    ``exp``). On the 2-core AVX-512 Xeon of 2026-12-17 (torch 2.13, no AMX)
+    torch's kernels won both ways: on 7.9 M floats the forward took 9.2 ms
+    against 15.7, the backward 4.9 against 10.4, and a whole eager update
+    (``agent.update``, medians of interleaved runs) went from 0.524 to 0.468 s
+    in the cpu preset and from 5.66 to 4.77 s in the paper preset.
     """
 
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        out = x.clamp(max=0.0).exp_().sub_(1.0).add_(x.clamp(min=0.0))
+        out = F.elu(x)
         ctx.save_for_backward(out)
         return out
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         (out,) = ctx.saved_tensors
-        return grad * out.clamp(max=0.0).add_(1.0)
+        return torch.ops.aten.elu_backward(grad, 1.0, 1.0, 1.0, True, out)
 
 
 def elu(x: torch.Tensor) -> torch.Tensor:
@@ -181,6 +188,15 @@ def full_precision(device_type: str) -> torch.autocast:
     """A context that turns bf16 autocast off on ``device_type`` ("cpu", "cuda"; a tensor's ``device.type``):
     mixed precision's float32 islands (output layers, similarities)."""
     return torch.autocast(device_type, enabled=False)
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether torch reports AMX tiles or AVX512-BF16 on this CPU: bf16 matmuls run in hardware, faster than
+    float32. Without either, oneDNN emulates them: on the 2-core AVX-512 Xeon of 2026-12-17 the 2048^2 bf16
+    matmul rate was below the float32 one, and the compiled cpu-preset update took 0.81 s in bf16 against
+    0.44 s in float32 (benchmarks/train.py --compile)."""
+    return any(getattr(torch.cpu, name, lambda: False)()
+               for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
 
 
 class FloatLinear(nn.Linear):

@@ -33,6 +33,7 @@ from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_c
 from .config import AgentName, Config, PresetName, apply_overrides, get_preset
 from .cpu_memory import retain_freed_memory
 from .logger import MetricsLogger, make_progress
+from .nets import cpu_has_native_bf16
 from .replay import Replay
 from .rollout import EpisodeStats, episode_seed, random_policy, run_episode
 
@@ -198,6 +199,10 @@ class Trainer:
                          "updates": 0}
         seed_everything(seed)
         self.agent = make_agent(agent_name, cfg, self.action_dim, self.image_hw).to(self.device)
+        if (agent_name != "drqv2" and cfg.world_model.precision == "bfloat16" and self.device.type == "cpu"
+                and not cpu_has_native_bf16()):
+            self.print("warning: world_model.precision='bfloat16' on a CPU without AMX or AVX512-BF16: bf16 matmuls "
+                       "are emulated and slower than float32 here (see nets.cpu_has_native_bf16); float32 trains faster")
         self.replay = Replay(cfg.loop.replay_capacity_steps, seed=seed, action_dim=self.action_dim)
         self.resumed_from: int | None = None
         ckpt_file = find_checkpoint(self.run_dir)
