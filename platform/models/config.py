@@ -117,7 +117,8 @@ class WorldModelConfig:
     (logits, means, values), the InfoNCE similarities and every loss stay float32 (nets.FloatLinear). So does the
     posterior filter's recurrence over T (B rows a step; bf16 matmuls that small ran slower than float32 here), while
     imagination (B*T rows a step) runs in bf16. Acting stays float32. On CPUs with AMX (bf16 matmuls ~7x float32 at
-    2048^2) it is ~1.5x faster under --compile (benchmarks/train.py)."""
+    2048^2) it is ~1.5x faster under --compile (benchmarks/train.py); on CPUs without AMX or AVX512-BF16 it is ~1.8x
+    slower (emulated bf16), and the Trainer prints a warning (nets.cpu_has_native_bf16)."""
 
     def __post_init__(self) -> None:
         _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",
