@@ -29,7 +29,9 @@ against the optimised one (same seed, same random draws).
 ``--breakdown`` adds, per preset, a second table: the world-model update split into its measured parts (the
 crop, the online encoder's forward + backward, the momentum encoder, the RSSM filter's forward + backward, and
 the rest), and every encoder conv's forward, input-gradient, weight-gradient and bias-gradient rates against the
-matmul rate, so that the gap between ``ours`` and the floor can be traced to the ops that make it.
+matmul rate, so that the gap between ``ours`` and the floor can be traced to the ops that make it. For the conv that
+training runs as im2col + one matmul (the last, with a 2 x 2 output: ``nets.small_output_conv2d``) a second row
+gives that path's forward rate and its forward + backward time next to oneDNN's.
 
 With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
 only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``) and always runs
@@ -66,7 +68,7 @@ from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
 from simreal.models.dreamer import DreamerAgent
-from simreal.models.nets import preprocess_images
+from simreal.models.nets import preprocess_images, small_output_conv2d
 from simreal.models.rssm import RSSMState, sample_straight_through
 
 
@@ -414,6 +416,7 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
           f"the matmul rate is {rate / 1e9:.1f})")
     x = view_online
     convs = [m for m in wm.encoder.net if isinstance(m, torch.nn.Conv2d)]
+    conv_s, conv_flops = 0.0, 0.0  # the convs' share of an update: online fwd + grads, momentum fwd
     for i, conv in enumerate(convs):
         y = conv(x).detach()
         grad = torch.randn_like(y)
@@ -430,10 +433,30 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
         dw_s = _median_s(backward([False, True, False]), repeats)
         dwb_s = _median_s(backward([False, True, True]), repeats)
         name = f"{i + 1}: {conv.in_channels}->{conv.out_channels}, out {y.shape[-1]}x{y.shape[-1]}"
+        grads_s = dwb_s + (din_s if i > 0 else 0.0)  # the first conv's input gradient is never computed
+        conv_s, conv_flops = conv_s + 2 * fwd_s + grads_s, conv_flops + (3 if i > 0 else 2) * flops + flops
         print(f"  {name:<26} {flops / fwd_s / 1e9:>9.1f} {flops / din_s / 1e9:>8.1f} {flops / dw_s / 1e9:>9.1f} "
               f"{(dwb_s - dw_s) * 1e3:>9.1f}")
+        if wm.encoder.small_output[i]:
+            x_g, w_g, b_g = (t.detach().clone().requires_grad_(True) for t in (x, conv.weight, conv.bias))
+
+            def im2col_fwd_bwd() -> None:
+                small_output_conv2d(x_g, w_g, b_g, conv.stride).backward(grad)
+
+            def onednn_fwd_bwd() -> None:
+                F.conv2d(x_g, w_g, b_g, conv.stride).backward(grad)
+
+            im_fwd_s = _median_s(lambda: small_output_conv2d(x, w, conv.bias, conv.stride), repeats)
+            im_all_s, dnn_all_s = median_seconds((im2col_fwd_bwd, onednn_fwd_bwd), repeats)
+            print(f"  {'  as im2col (trained so)':<26} {flops / im_fwd_s / 1e9:>9.1f}  fwd + d input + d weight + d bias: "
+                  f"{im_all_s * 1e3:.1f} ms ({3 * flops / im_all_s / 1e9:.1f} GF/s), oneDNN {dnn_all_s * 1e3:.1f} ms "
+                  f"({3 * flops / dnn_all_s / 1e9:.1f} GF/s)")
+            conv_s += im_all_s + im_fwd_s - (2 * fwd_s + grads_s)  # training's path instead of oneDNN's
         x = F.elu(y)
     print("  (the first conv's input gradient is never computed in training: images need none)")
+    print(f"  the convs alone, at these rates (online fwd + grads, momentum fwd): {conv_s * 1e3:.1f} ms for "
+          f"{conv_flops / 1e9:.2f} GFLOP, {conv_s * rate / conv_flops:.2f}x their floor; that is "
+          f"{conv_s * rate / total_flops:.2f}x the world-model update's floor before anything else runs")
 
 
 def main() -> None:

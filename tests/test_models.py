@@ -20,7 +20,8 @@ from simreal.models import config as config_mod
 from simreal.models import losses
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
-from simreal.models.nets import crop_padded, elu, pad_replicate, random_crop, random_crop_offsets
+from simreal.models.nets import (ConvEncoder, crop_padded, elu, pad_replicate, random_crop, random_crop_offsets,
+                                 small_output_conv2d)
 from simreal.models.replay import Replay, validate_episode
 from simreal.models.rssm import RSSM, sample_straight_through
 
@@ -172,6 +173,61 @@ def test_fast_elu_matches_torch_elu_values_and_gradients():
     (y * weights).sum().backward()
     torch.testing.assert_close(y, torch.nn.functional.elu(x), atol=1e-7, rtol=1e-6)
     torch.testing.assert_close(x_fast.grad, x_ref.grad, atol=1e-7, rtol=1e-6)
+
+
+@pytest.mark.parametrize("shape, kernel, stride, bias, channels_last", [
+    ((5, 7, 6, 6), 4, 2, True, True),  # the encoder's last conv: 2 x 2 out
+    ((3, 4, 9, 7), 3, 2, False, False),  # 4 x 3 out, no bias, NCHW input
+    ((2, 3, 8, 10), (3, 2), (1, 3), True, True),  # non-square kernel and stride, 6 x 3 out
+])
+def test_small_output_conv2d_matches_conv2d_values_and_gradients(shape, kernel, stride, bias, channels_last):
+    gen = torch.Generator().manual_seed(0)
+    n, c, h, w = shape
+    kh, kw = (kernel, kernel) if isinstance(kernel, int) else kernel
+    stride2 = (stride, stride) if isinstance(stride, int) else stride
+    conv = torch.nn.Conv2d(c, 5, (kh, kw), stride=stride2, bias=bias).double()
+    x = torch.randn(shape, generator=gen, dtype=torch.float64)
+    if channels_last:
+        x, conv = x.contiguous(memory_format=torch.channels_last), conv.to(memory_format=torch.channels_last)
+    x_ref, x_new = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    y_ref = conv(x_ref)
+    conv_new = copy.deepcopy(conv)
+    y_new = small_output_conv2d(x_new, conv_new.weight, conv_new.bias, conv_new.stride)
+    torch.testing.assert_close(y_new, y_ref, atol=1e-12, rtol=1e-12)
+    weights = torch.randn(y_ref.shape, generator=gen, dtype=torch.float64)
+    (y_ref * weights).sum().backward()
+    (y_new * weights).sum().backward()
+    torch.testing.assert_close(x_new.grad, x_ref.grad, atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(conv_new.weight.grad, conv.weight.grad, atol=1e-12, rtol=1e-12)
+    if bias:
+        torch.testing.assert_close(conv_new.bias.grad, conv.bias.grad, atol=1e-12, rtol=1e-12)
+    assert torch.autograd.gradcheck(lambda a, wt: small_output_conv2d(a, wt, None, conv.stride),
+                                    (x[:1, :2].clone().requires_grad_(True),
+                                     conv.weight[:2, :2].detach().clone().requires_grad_(True)))
+
+
+def test_conv_encoder_uses_im2col_only_for_the_last_conv_and_matches_plain_convs():
+    encoder = ConvEncoder(depth=4)
+    assert encoder.small_output == [False, False, False, True]  # outputs 31^2, 14^2, 6^2, 2^2 positions
+    images = torch.rand(6, 3, 64, 64).sub(0.5).contiguous(memory_format=torch.channels_last)
+    plain = copy.deepcopy(encoder)
+    feats = encoder(images)
+    feats_plain = plain.net(images).flatten(1)  # every conv through nn.Conv2d
+    torch.testing.assert_close(feats, feats_plain, atol=1e-5, rtol=1e-5)
+    feats.square().sum().backward()
+    feats_plain.square().sum().backward()
+    for p_new, p_plain in zip(encoder.parameters(), plain.parameters()):
+        torch.testing.assert_close(p_new.grad, p_plain.grad, atol=1e-4, rtol=1e-4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # computes in bf16, as nn.Conv2d does under autocast
+        out_bf16 = encoder(images)
+        out_bf16_plain = plain.net(images).flatten(1)
+    assert out_bf16.dtype == out_bf16_plain.dtype == torch.bfloat16
+    torch.testing.assert_close(out_bf16.float(), feats_plain.detach(), atol=0.05, rtol=0.05)
+    encoder.zero_grad()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        encoder(images).float().square().sum().backward()
+    for p in encoder.parameters():
+        assert p.grad.dtype == torch.float32 and torch.isfinite(p.grad).all()
 
 
 def test_straight_through_sampler_draws_with_the_categorical_probabilities():

@@ -129,12 +129,107 @@ class ELU(nn.Module):
         return elu(x)
 
 
+@torch.library.custom_op("simreal::fold_patches", mutates_args=())
+def fold_patches(patches: torch.Tensor, height: int, width: int, stride_h: int, stride_w: int) -> torch.Tensor:
+    """Sum patches (N, Ho, Wo, kh, kw, C) back into the (N, H, W, C) image they were cut from (col2im, NHWC):
+    patch (i, j) covers rows ``stride_h * i ...`` and columns ``stride_w * j ...``; overlaps add up.
+
+    One slice-add per output position. A torch custom op, so that ``torch.compile`` calls it as it is: traced,
+    inductor turned the slice-adds into chained full-size scatters, which made a compiled paper-preset encoder
+    backward ~0.5 s slower than the eager one.
+    """
+    n, ho, wo, kh, kw, c = patches.shape
+    out = patches.new_zeros(n, height, width, c)
+    for i in range(ho):
+        for j in range(wo):
+            out[:, stride_h * i:stride_h * i + kh, stride_w * j:stride_w * j + kw] += patches[:, i, j]
+    return out
+
+
+@fold_patches.register_fake
+def _fold_patches_fake(patches: torch.Tensor, height: int, width: int, stride_h: int, stride_w: int) -> torch.Tensor:
+    return patches.new_empty(patches.shape[0], height, width, patches.shape[-1])
+
+
+class _SmallOutputConv2d(torch.autograd.Function):
+    """A valid (unpadded) 2-d convolution as one matmul over explicitly gathered patches (im2col), for convs
+    with few output positions; the same maths as ``F.conv2d(x, weight, bias, stride)``.
+
+    With a 2 x 2 output (the encoder's last conv: 6 x 6 in, kernel 4, stride 2) the patch matrix is
+    (N * 4, k * k * C): a well-shaped GEMM, where oneDNN's direct convolution runs far below the matmul rate.
+    Forward, input gradient and weight gradient are one matmul each; the input gradient scatters the patch
+    gradients back with one slice-add per output position. The patch matrix is saved for the weight gradient
+    (k^2 / s^2 = 4 times the input's size). Measured on the 2-core AVX-512 Xeon of 2026-12-17 (forward +
+    backward, 2 threads): 404 -> 117 ms for the paper preset's 192 -> 384 conv on 1024 images, 24.7 -> 13.7 ms
+    for the cpu preset's 64 -> 128 conv on 512; on the 6 x 6-output conv before it, im2col was about 2x slower
+    than oneDNN (its patch copy is large and its GEMM thin), so :class:`ConvEncoder` uses this only for outputs
+    of at most 4 positions, and only on the CPU.
+
+    Under bf16 autocast it computes in bf16, as ``F.conv2d`` does there (``custom_fwd`` runs the backward under
+    the forward's autocast state). Layouts: x (N, C, H, W) in any memory format (channels_last avoids a copy);
+    the output is (N, O, Ho, Wo) with channels_last strides.
+    """
+
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cpu")
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,  # type: ignore[override]
+                stride: tuple[int, int]) -> torch.Tensor:
+        n, c, h, w = x.shape
+        o, _, kh, kw = weight.shape
+        sh, sw = stride
+        ho, wo = (h - kh) // sh + 1, (w - kw) // sw + 1
+        if torch.is_autocast_enabled("cpu"):
+            dtype = torch.get_autocast_dtype("cpu")
+            x, weight = x.to(dtype), weight.to(dtype)
+            bias = None if bias is None else bias.to(dtype)
+        x_nhwc = x.permute(0, 2, 3, 1)
+        patches = torch.stack([x_nhwc[:, sh * i:sh * i + kh, sw * j:sw * j + kw]
+                               for i in range(ho) for j in range(wo)], 1).reshape(n * ho * wo, kh * kw * c)
+        w_mat = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # columns ordered (ky, kx, c) like patches
+        with torch.autocast("cpu", enabled=False):
+            out = patches @ w_mat.t() if bias is None else torch.addmm(bias, patches, w_mat.t())
+        ctx.save_for_backward(patches, w_mat)
+        ctx.geometry = (n, c, h, w, o, kh, kw, sh, sw, ho, wo)
+        ctx.has_bias = bias is not None
+        return out.view(n, ho, wo, o).permute(0, 3, 1, 2)
+
+    @staticmethod
+    @torch.amp.custom_bwd(device_type="cpu")
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
+        patches, w_mat = ctx.saved_tensors
+        n, c, h, w, o, kh, kw, sh, sw, ho, wo = ctx.geometry
+        grad_mat = grad.permute(0, 2, 3, 1).reshape(n * ho * wo, o).to(patches.dtype)
+        grad_x = grad_weight = grad_bias = None
+        with torch.autocast("cpu", enabled=False):
+            if ctx.needs_input_grad[0]:
+                grad_patches = (grad_mat @ w_mat).view(n, ho, wo, kh, kw, c)
+                grad_x = fold_patches(grad_patches, h, w, sh, sw).permute(0, 3, 1, 2)
+            if ctx.needs_input_grad[1]:
+                grad_weight = (grad_mat.t() @ patches).view(o, kh, kw, c).permute(0, 3, 1, 2)
+            if ctx.has_bias and ctx.needs_input_grad[2]:
+                grad_bias = grad_mat.sum(0, dtype=torch.promote_types(grad_mat.dtype, torch.float32))
+        return grad_x, grad_weight, grad_bias, None
+
+
+def small_output_conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                        stride: tuple[int, int]) -> torch.Tensor:
+    """``F.conv2d(x, weight, bias, stride)`` (no padding, dilation 1, one group) by im2col + one matmul: faster
+    on the CPU for convs with few output positions (see :class:`_SmallOutputConv2d`)."""
+    if x.device.type != "cpu":
+        raise ValueError(f"small_output_conv2d runs on the CPU, got a tensor on {x.device}")
+    return _SmallOutputConv2d.apply(x, weight, bias, tuple(stride))
+
+
 class ConvEncoder(nn.Module):
     """DreamerV2's image encoder: 4 convs (kernel 4, stride 2, ELU), depth d*(1, 2, 4, 8), flattened.
 
     For 64 x 64 inputs the output is 8d x 2 x 2 = 32 d features; the size is found
-    with a dummy forward pass, never hard coded.
+    with a dummy forward pass, never hard coded. On the CPU a conv with at most
+    ``SMALL_OUTPUT_POSITIONS`` output positions (the last one, 2 x 2) runs as
+    :func:`small_output_conv2d`; the others, and every conv on an accelerator, are ``nn.Conv2d``'s.
     """
+
+    SMALL_OUTPUT_POSITIONS = 4
 
     def __init__(self, depth: int, image_hw: tuple[int, int] = (64, 64), kernels: tuple[int, ...] = (4, 4, 4, 4)):
         super().__init__()
@@ -145,13 +240,26 @@ class ConvEncoder(nn.Module):
             layers += [nn.Conv2d(in_ch, out_ch, k, stride=2), ELU()]
             in_ch = out_ch
         self.net = nn.Sequential(*layers)
+        # Per conv (in self.net's order): whether its output is small enough for small_output_conv2d on the CPU.
+        self.small_output: list[bool] = []
         with torch.no_grad():
-            self.out_dim = int(self.net(torch.zeros(1, 3, *image_hw)).numel())
+            x = torch.zeros(1, 3, *image_hw)
+            for module in self.net:
+                x = module(x)
+                if isinstance(module, nn.Conv2d):
+                    self.small_output.append(x.shape[-2] * x.shape[-1] <= self.SMALL_OUTPUT_POSITIONS)
+            self.out_dim = int(x.numel())
         self.to(memory_format=torch.channels_last)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """float (N, 3, H, W) -> (N, out_dim)."""
-        return self.net(images).flatten(1)
+        x, convs = images, iter(self.small_output)
+        for module in self.net:
+            if isinstance(module, nn.Conv2d) and next(convs) and x.device.type == "cpu":
+                x = small_output_conv2d(x, module.weight, module.bias, module.stride)
+            else:
+                x = module(x)
+        return x.flatten(1)
 
 
 class ConvDecoder(nn.Module):
