@@ -161,9 +161,11 @@ class _SmallOutputConv2d(torch.autograd.Function):
     gradients back with one slice-add per output position. The patch matrix is saved for the weight gradient
     (k^2 / s^2 = 4 times the input's size). Measured on the 2-core AVX-512 Xeon of 2026-12-17 (forward +
     backward, 2 threads): 404 -> 117 ms for the paper preset's 192 -> 384 conv on 1024 images, 24.7 -> 13.7 ms
-    for the cpu preset's 64 -> 128 conv on 512; on the 6 x 6-output conv before it, im2col was about 2x slower
-    than oneDNN (its patch copy is large and its GEMM thin), so :class:`ConvEncoder` uses this only for outputs
-    of at most 4 positions, and only on the CPU.
+    for the cpu preset's 64 -> 128 conv on 512. A whole eager ``agent.update`` (interleaved A/B, medians) went
+    from 4.36 to 3.85 s in the paper preset; in the cpu preset, where this conv is a small share, it did not
+    change within the host's noise (0.459 vs 0.467 s). On the 6 x 6-output conv before it, im2col was about 2x
+    slower than oneDNN (its patch copy is large and its GEMM thin), so :class:`ConvEncoder` uses this only for
+    outputs of at most 4 positions, and only on the CPU (it was not measured against cuDNN).
 
     Under bf16 autocast it computes in bf16, as ``F.conv2d`` does there (``custom_fwd`` runs the backward under
     the forward's autocast state). Layouts: x (N, C, H, W) in any memory format (channels_last avoids a copy);
