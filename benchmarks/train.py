@@ -22,6 +22,7 @@ against the optimised one (same seed, same random draws).
     python benchmarks/train.py --presets cpu --no-retain-memory   # glibc's default malloc (page faults)
     python benchmarks/train.py --presets cpu --set behavior.intrinsic_scale=0.05   # with config overrides
     python benchmarks/train.py --presets cpu --threads 2 --breakdown   # plus where the world-model time goes
+    python benchmarks/train.py --presets cpu --threads 2 --roofline    # plus each part's unfused-eager roofline
     python benchmarks/train.py --presets cpu --threads 2 --compile     # plus the agent under torch.compile
     python benchmarks/train.py --presets cpu --threads 2 --compile --set world_model.precision=bfloat16   # mixed
     python benchmarks/train.py --presets paper --device cuda --compile --compile-mode reduce-overhead   # on a GPU
@@ -32,6 +33,13 @@ the rest), and every encoder conv's forward, input-gradient, weight-gradient and
 matmul rate, so that the gap between ``ours`` and the floor can be traced to the ops that make it. For the conv that
 training runs as im2col + one matmul (the last, with a 2 x 2 output: ``nets.small_output_conv2d``) a second row
 gives that path's forward rate and its forward + backward time next to oneDNN's.
+
+``--roofline`` adds, per preset, the floor of the update's exact eager op sequence (benchmarks/_roofline.py): every
+aten op the update dispatches, charged the larger of its FLOPs at the matmul rate and its bytes (each tensor read and
+written once) at the streaming rate measured here for that size, plus the measured cost of one tiny op under
+autograd per op. The issue's FLOP floor charges every FLOP at the rate of a 2048^2 matmul and nothing else; the
+roofline shows how much of the gap to it is memory traffic (elementwise ops, small-channel convs) and dispatch
+that an unfused eager update cannot avoid, and how far ``ours`` is from *that* floor.
 
 With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
 only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``) and always runs
@@ -62,6 +70,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
+from _roofline import RooflineMode, memory_bandwidth_curve, op_overhead_s, record_ops
 from simreal.models import losses
 from simreal.models.agent_base import resolve_device
 from simreal.models.agents import make_agent
@@ -300,7 +309,7 @@ def print_row(r: dict) -> None:
 
 
 def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
-                 compiled: bool = False, compile_mode: str | None = None) -> list[dict]:
+                 compiled: bool = False, compile_mode: str | None = None, roofline: dict | None = None) -> list[dict]:
     cfg = apply_overrides(get_preset(preset), overrides)
     B, T = cfg.loop.batch_size, cfg.loop.seq_len
     torch.manual_seed(0)
@@ -327,9 +336,12 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
                            lambda: comp.update_behavior(post)),
     }
     compile_s: dict[str, float] = {}
+    ops: dict[str, RooflineMode] = {}
     for part, (fast_fn, naive_fn, comp_fn) in parts.items():
         flops = count_flops(fast_fn)  # the compiled version runs the same ops (the counter cannot see inside it)
         naive_flops = count_flops(naive_fn)
+        if roofline is not None:
+            ops[part] = record_ops(fast_fn)
         if comp is not None:
             t = time.perf_counter()
             comp_fn()  # compiles the forward and backward graphs
@@ -361,11 +373,40 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
         print(f"  {preset}: world_model.precision=bfloat16: 'ours' and 'compiled' run under bf16 autocast, the "
               f"straightforward version and the loss check in fp32; at the 2048^2 bf16 matmul rate the floor is "
               f"{bf16_floor_s:.3f} s (ours {total['fast_s'] / bf16_floor_s:.2f}x{compiled})")
+    if roofline is not None:
+        print_roofline(preset, rows, ops, **roofline)
     if comp is not None:
         print(f"  {preset}: torch.compile (agent.compile_updates(), simreal train --compile): first calls "
               + ", ".join(f"{part} {seconds:.1f} s" for part, seconds in compile_s.items())
               + " (compiling forward and backward; inductor caches them on disk for later processes)")
     return rows
+
+
+def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode], bandwidth: list[tuple[int, float]],
+                   op_overhead: float, cache_bytes: int) -> None:
+    """The unfused-eager roofline of each part of ``rows`` (benchmarks/_roofline.py), next to its measured time."""
+    print(f"  {preset}: unfused-eager roofline (every aten op: max(FLOPs / the matmul rate, bytes / the streaming "
+          f"rate at its size) + {op_overhead * 1e6:.1f} us of dispatch per op):")
+    print(f"    {'part':<15} {'ops':>6} {'GB':>6} {'>L2 GB':>7} {'FLOP s':>7} {'roof s':>7} {'+disp s':>7} "
+          f"{'ours s':>7} {'ours/roof':>9}  memory-bound ops (s above their FLOP time)")
+    total = {"ops": 0, "bytes": 0, "dram_bytes": 0, "roofline_s": 0.0, "overhead_s": 0.0, "fast_s": 0.0}
+    for r in rows:
+        if r["part"] not in ops:
+            continue
+        s = ops[r["part"]].summary(r["rate"], bandwidth, op_overhead, cache_bytes)
+        floor_s = s["roofline_s"] + s["overhead_s"]
+        top = ", ".join(f"{name.removeprefix('aten.')} {sec:.3f}" for name, sec in list(s["memory_bound_s"].items())[:4])
+        print(f"    {r['part']:<15} {s['ops']:>6} {s['bytes'] / 1e9:>6.2f} {s['dram_bytes'] / 1e9:>7.2f} "
+              f"{r['floor_s']:>7.3f} {s['roofline_s']:>7.3f} {floor_s:>7.3f} {r['fast_s']:>7.3f} "
+              f"{r['fast_s'] / floor_s:>9.2f}  {top}")
+        for k in ("ops", "bytes", "dram_bytes", "roofline_s", "overhead_s"):
+            total[k] += s[k]
+        total["fast_s"] += r["fast_s"]
+    floor_s = total["roofline_s"] + total["overhead_s"]
+    flop_floor_s = sum(r["floor_s"] for r in rows if r["part"] in ops)
+    print(f"    {'total update':<15} {total['ops']:>6} {total['bytes'] / 1e9:>6.2f} {total['dram_bytes'] / 1e9:>7.2f} "
+          f"{flop_floor_s:>7.3f} {total['roofline_s']:>7.3f} {floor_s:>7.3f} {total['fast_s']:>7.3f} "
+          f"{total['fast_s'] / floor_s:>9.2f}  (roofline + dispatch = {floor_s / flop_floor_s:.2f}x the FLOP floor)")
 
 
 def _median_s(fn: Callable[[], object], repeats: int) -> float:
@@ -478,6 +519,12 @@ def main() -> None:
                         help="torch.compile mode of --compile (reduce-overhead: CUDA graphs, on a GPU)")
     parser.add_argument("--matmul-precision", default=None, choices=["highest", "high", "medium"],
                         help="torch.set_float32_matmul_precision (high: TF32 on a GPU); default: torch's")
+    parser.add_argument("--roofline", action="store_true",
+                        help="also print each part's unfused-eager roofline: every aten op's FLOPs and bytes against "
+                             "the matmul rate and the measured streaming rates, plus a dispatch cost per op")
+    parser.add_argument("--l2-bytes", type=int, default=1_310_720,
+                        help="with --roofline: ops moving at most this many bytes are charged their FLOPs only "
+                             "(default: 1.25 MiB, one core's L2 on the Xeons this was written on)")
     parser.add_argument("--fixed-rate", action="store_true",
                         help="use one matmul rate measured at start (default: re-measure around every part)")
     args = parser.parse_args()
@@ -500,13 +547,22 @@ def main() -> None:
           f"2048^2 fp32 matmul: {rate / 1e9:.1f} GFLOP/s; freed memory retained (mallopt): {retained}")
     if args.set:
         print(f"config overrides: {' '.join(args.set)}")
+    roofline = None
+    if args.roofline:
+        if DEVICE.type != "cpu":
+            parser.error("--roofline measures the CPU's streaming rates; run it without --device cuda")
+        curve = memory_bandwidth_curve()
+        roofline = {"bandwidth": curve, "op_overhead": op_overhead_s(), "cache_bytes": args.l2_bytes}
+        print("streaming rate (best of copy and add) by bytes moved: "
+              + ", ".join(f"{size >> 20} MiB {r / 1e9:.1f} GB/s" for size, r in curve)
+              + f"; one tiny eager op: {roofline['op_overhead'] * 1e6:.2f} us")
     header = HEADER + (COMPILED_HEADER if args.compile else "")
     print(header)
     print("-" * len(header))
     rows = []
     for preset in args.presets:
         rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set),
-                             compiled=args.compile, compile_mode=args.compile_mode)
+                             compiled=args.compile, compile_mode=args.compile_mode, roofline=roofline)
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")
