@@ -75,17 +75,20 @@ class RooflineMode(TorchDispatchMode):
         compute_s = sum(f for _, f, _ in self.ops) / rate_flops
         roofline_s = 0.0
         memory_bound_s: dict[str, float] = defaultdict(float)  # op name -> seconds its bytes cost above its FLOPs
+        by_name_s: dict[str, float] = defaultdict(float)  # op name -> its roofline seconds
         for name, f, b in self.ops:
             f_s = f / rate_flops
             b_s = b / bandwidth_at(bandwidth, b) if b > cache_bytes else 0.0
             roofline_s += max(f_s, b_s)
+            by_name_s[name] += max(f_s, b_s)
             if b_s > f_s:
                 memory_bound_s[name] += b_s - f_s
         return {"ops": len(self.ops), "flops": sum(f for _, f, _ in self.ops),
                 "bytes": sum(b for _, _, b in self.ops),
                 "dram_bytes": sum(b for _, _, b in self.ops if b > cache_bytes),
                 "compute_s": compute_s, "roofline_s": roofline_s, "overhead_s": len(self.ops) * op_overhead_s,
-                "memory_bound_s": dict(sorted(memory_bound_s.items(), key=lambda kv: -kv[1]))}
+                "memory_bound_s": dict(sorted(memory_bound_s.items(), key=lambda kv: -kv[1])),
+                "roofline_by_name_s": dict(by_name_s)}
 
 
 def record_ops(fn: Callable[[], object]) -> RooflineMode:
@@ -93,6 +96,35 @@ def record_ops(fn: Callable[[], object]) -> RooflineMode:
     with RooflineMode() as mode:
         fn()
     return mode
+
+
+def measured_op_seconds(fn: Callable[[], object], names: set[str], repeats: int = 3,
+                        ) -> tuple[dict[str, float], float]:
+    """Mean seconds per call of ``fn`` spent in each op of ``names`` (``RooflineMode``'s names, e.g.
+    ``aten.convolution_backward``), measured by ``torch.profiler`` over ``repeats`` calls, and the mean wall seconds
+    of a profiled call. An op's time is its profiler event's inclusive CPU time where no enclosing event is also
+    one of ``names`` (so ``aten._to_copy``'s inner ``aten.copy_`` is not counted twice, while ``aten.addmm``
+    under the composite ``aten.linear``, which dispatch never shows, is). The profiler adds a few microseconds per
+    op, so small ops read high."""
+    from torch.profiler import ProfilerActivity, profile
+
+    seconds: dict[str, float] = defaultdict(float)
+    wall_s = 0.0
+    for _ in range(repeats):
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            t = time.perf_counter()
+            fn()
+            wall_s += time.perf_counter() - t
+        for event in prof.events():
+            name = event.name.replace("::", ".")
+            if name not in names:
+                continue
+            parent = event.cpu_parent
+            while parent is not None and parent.name.replace("::", ".") not in names:
+                parent = parent.cpu_parent
+            if parent is None:
+                seconds[name] += event.cpu_time_total * 1e-6 / repeats
+    return dict(seconds), wall_s / repeats
 
 
 BANDWIDTH_PROBE_BYTES = (2 << 20, 8 << 20, 32 << 20, 128 << 20, 768 << 20)

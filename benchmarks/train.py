@@ -39,7 +39,9 @@ aten op the update dispatches, charged the larger of its FLOPs at the matmul rat
 written once) at the streaming rate measured here for that size, plus the measured cost of one tiny op under
 autograd per op. The issue's FLOP floor charges every FLOP at the rate of a 2048^2 matmul and nothing else; the
 roofline shows how much of the gap to it is memory traffic (elementwise ops, small-channel convs) and dispatch
-that an unfused eager update cannot avoid, and how far ``ours`` is from *that* floor.
+that an unfused eager update cannot avoid, and how far ``ours`` is from *that* floor. A last line per part, from
+``torch.profiler``, names the ops whose measured time is furthest above their roofline, and the time spent outside
+ops (Python, autograd's engine).
 
 With ``--set`` the overrides apply to both versions' shared agent, but the straightforward version implements
 only the default model: it ignores an exploration ensemble (``behavior.intrinsic_scale > 0``) and always runs
@@ -70,7 +72,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
-from _roofline import RooflineMode, memory_bandwidth_curve, op_overhead_s, record_ops
+from _roofline import RooflineMode, measured_op_seconds, memory_bandwidth_curve, op_overhead_s, record_ops
 from simreal.models import losses
 from simreal.models.agent_base import resolve_device
 from simreal.models.agents import make_agent
@@ -337,11 +339,14 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     }
     compile_s: dict[str, float] = {}
     ops: dict[str, RooflineMode] = {}
+    op_times: dict[str, tuple[dict[str, float], float]] = {}  # part -> (seconds by op name, profiled wall s)
     for part, (fast_fn, naive_fn, comp_fn) in parts.items():
         flops = count_flops(fast_fn)  # the compiled version runs the same ops (the counter cannot see inside it)
         naive_flops = count_flops(naive_fn)
         if roofline is not None:
             ops[part] = record_ops(fast_fn)
+            names = {name for name, _, _ in ops[part].ops}
+            op_times[part] = measured_op_seconds(fast_fn, names)
         if comp is not None:
             t = time.perf_counter()
             comp_fn()  # compiles the forward and backward graphs
@@ -374,7 +379,7 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
               f"straightforward version and the loss check in fp32; at the 2048^2 bf16 matmul rate the floor is "
               f"{bf16_floor_s:.3f} s (ours {total['fast_s'] / bf16_floor_s:.2f}x{compiled})")
     if roofline is not None:
-        print_roofline(preset, rows, ops, **roofline)
+        print_roofline(preset, rows, ops, op_times, **roofline)
     if comp is not None:
         print(f"  {preset}: torch.compile (agent.compile_updates(), simreal train --compile): first calls "
               + ", ".join(f"{part} {seconds:.1f} s" for part, seconds in compile_s.items())
@@ -382,7 +387,8 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
     return rows
 
 
-def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode], bandwidth: list[tuple[int, float]],
+def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode],
+                   op_times: dict[str, tuple[dict[str, float], float]], bandwidth: list[tuple[int, float]],
                    op_overhead: float, cache_bytes: int) -> None:
     """The unfused-eager roofline of each part of ``rows`` (benchmarks/_roofline.py), next to its measured time."""
     print(f"  {preset}: unfused-eager roofline (every aten op: max(FLOPs / the matmul rate, bytes / the streaming "
@@ -407,6 +413,18 @@ def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode], 
     print(f"    {'total update':<15} {total['ops']:>6} {total['bytes'] / 1e9:>6.2f} {total['dram_bytes'] / 1e9:>7.2f} "
           f"{flop_floor_s:>7.3f} {total['roofline_s']:>7.3f} {floor_s:>7.3f} {total['fast_s']:>7.3f} "
           f"{total['fast_s'] / floor_s:>9.2f}  (roofline + dispatch = {floor_s / flop_floor_s:.2f}x the FLOP floor)")
+    print("    where the time goes (torch.profiler, one profiled call's mean over 3): the ops furthest above their "
+          "roofline, measured ms / roofline ms, and the time outside ops (Python, autograd's engine, the profiler)")
+    for r in rows:
+        if r["part"] not in op_times:
+            continue
+        measured, wall_s = op_times[r["part"]]
+        by_name = ops[r["part"]].summary(r["rate"], bandwidth, op_overhead, cache_bytes)["roofline_by_name_s"]
+        gaps = sorted(measured, key=lambda n: by_name.get(n, 0.0) - measured[n])[:6]
+        in_ops_s = sum(measured.values())
+        print(f"    {r['part']:<15} " + ", ".join(
+            f"{n.removeprefix('aten.')} {measured[n] * 1e3:.0f}/{by_name.get(n, 0.0) * 1e3:.0f}" for n in gaps)
+            + f"; outside ops {max(wall_s - in_ops_s, 0.0) * 1e3:.0f} of {wall_s * 1e3:.0f}")
 
 
 def _median_s(fn: Callable[[], object], repeats: int) -> float:

@@ -74,3 +74,18 @@ def test_measured_rates_are_positive_and_the_op_overhead_is_microseconds():
     assert [size for size, _ in curve] == [1 << 20, 16 << 20]
     assert all(1e8 < rate < 1e13 for _, rate in curve), curve
     assert 1e-8 < roofline.op_overhead_s(chain=20, repeats=3) < 1e-3
+
+
+def test_measured_op_seconds_counts_outermost_recorded_ops_once():
+    a = torch.randn(256, 256)
+    lin = torch.nn.Linear(256, 256)
+
+    def fn():
+        lin(a.double().float())  # _to_copy calls copy_ inside; linear (composite) calls addmm
+
+    names = {name for name, _, _ in roofline.record_ops(fn).ops}
+    assert {"aten._to_copy", "aten.addmm"} <= names and "aten.linear" not in names
+    measured, wall_s = roofline.measured_op_seconds(fn, names | {"aten.copy_"}, repeats=2)
+    assert set(measured) <= names  # copy_ runs only inside _to_copy, so it is never outermost
+    assert measured["aten.addmm"] > 0 and measured["aten._to_copy"] > 0
+    assert sum(measured.values()) <= wall_s
