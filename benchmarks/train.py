@@ -395,11 +395,13 @@ def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode],
           f"rate at its size) + {op_overhead * 1e6:.1f} us of dispatch per op):")
     print(f"    {'part':<15} {'ops':>6} {'GB':>6} {'>L2 GB':>7} {'FLOP s':>7} {'roof s':>7} {'+disp s':>7} "
           f"{'ours s':>7} {'ours/roof':>9}  memory-bound ops (s above their FLOP time)")
+    summaries = {r["part"]: ops[r["part"]].summary(r["rate"], bandwidth, op_overhead, cache_bytes)
+                 for r in rows if r["part"] in ops}
     total = {"ops": 0, "bytes": 0, "dram_bytes": 0, "roofline_s": 0.0, "overhead_s": 0.0, "fast_s": 0.0}
     for r in rows:
-        if r["part"] not in ops:
+        if r["part"] not in summaries:
             continue
-        s = ops[r["part"]].summary(r["rate"], bandwidth, op_overhead, cache_bytes)
+        s = summaries[r["part"]]
         floor_s = s["roofline_s"] + s["overhead_s"]
         top = ", ".join(f"{name.removeprefix('aten.')} {sec:.3f}" for name, sec in list(s["memory_bound_s"].items())[:4])
         print(f"    {r['part']:<15} {s['ops']:>6} {s['bytes'] / 1e9:>6.2f} {s['dram_bytes'] / 1e9:>7.2f} "
@@ -409,7 +411,7 @@ def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode],
             total[k] += s[k]
         total["fast_s"] += r["fast_s"]
     floor_s = total["roofline_s"] + total["overhead_s"]
-    flop_floor_s = sum(r["floor_s"] for r in rows if r["part"] in ops)
+    flop_floor_s = sum(r["floor_s"] for r in rows if r["part"] in summaries)
     print(f"    {'total update':<15} {total['ops']:>6} {total['bytes'] / 1e9:>6.2f} {total['dram_bytes'] / 1e9:>7.2f} "
           f"{flop_floor_s:>7.3f} {total['roofline_s']:>7.3f} {floor_s:>7.3f} {total['fast_s']:>7.3f} "
           f"{total['fast_s'] / floor_s:>9.2f}  (roofline + dispatch = {floor_s / flop_floor_s:.2f}x the FLOP floor)")
@@ -419,7 +421,7 @@ def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode],
         if r["part"] not in op_times:
             continue
         measured, wall_s = op_times[r["part"]]
-        by_name = ops[r["part"]].summary(r["rate"], bandwidth, op_overhead, cache_bytes)["roofline_by_name_s"]
+        by_name = summaries[r["part"]]["roofline_by_name_s"]
         gaps = sorted(measured, key=lambda n: by_name.get(n, 0.0) - measured[n])[:6]
         in_ops_s = sum(measured.values())
         print(f"    {r['part']:<15} " + ", ".join(
