@@ -18,6 +18,7 @@ import torch
 
 from simreal.models import EvalArgs, TrainArgs, load_policy, run_evaluate, run_train
 from simreal.models.checkpoint import load_checkpoint
+from simreal.models.train import episode_times
 
 torch.set_num_threads(1)
 
@@ -56,6 +57,16 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
         assert {"wm/loss", "wm/kl", "wm/reward_nll"} <= keys
     assert list((run_dir / "tb").glob("events.out.tfevents.*"))
     assert saved["args"]["device"] == "cpu"
+    # time/...: one row per training episode; its parts add up to no more than the run's wall clock, and each
+    # row's checkpoint time is the previous episode's checkpoint write (none before the first).
+    times = [r for r in read_metrics(run_dir) if "time/updates_s" in r]
+    assert len(times) == counters["train_episodes"]
+    parts = ("time/rollout_s", "time/updates_s", "time/eval_s", "time/checkpoint_s")
+    assert all(r[k] >= 0 for r in times for k in parts)
+    assert sum(r[k] for r in times for k in parts) <= summary["wall_s"]
+    assert all(r["time/updates_s"] > 0 and r["time/rollout_s"] > 0 for r in times)
+    assert times[0]["time/checkpoint_s"] == 0 and times[1]["time/checkpoint_s"] > 0
+    assert [r["time/update_s"] * 2 for r in times] == pytest.approx([r["time/updates_s"] for r in times])
     # Re-running with the same run dir resumes (and, with more episodes, continues), here with --device auto:
     # the CPU on this machine; on a GPU machine, a CPU run resumed on the GPU.
     capsys.readouterr()
@@ -74,6 +85,16 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
         assert saved["config"]["world_model"]["reward_loss_scale"] == 10.0
         with pytest.raises(ValueError, match="world_model.reward_loss_scale=10.0"):
             run_train(smoke_args(run_set, agent, train_episodes=0, set=("world_model.reward_loss_scale=3",)))
+
+
+def test_episode_times_split_the_marks_and_refuse_decreasing_ones():
+    times = episode_times(10.0, 11.5, 15.5, 15.75, updates=4, checkpoint_s=0.25)
+    assert times == {"time/rollout_s": 1.5, "time/updates_s": 4.0, "time/update_s": 1.0, "time/eval_s": 0.25,
+                     "time/checkpoint_s": 0.25}
+    with pytest.raises(ValueError, match="episode_times: the marks must not decrease"):
+        episode_times(10.0, 11.5, 11.0, 12.0, updates=4, checkpoint_s=0.0)
+    with pytest.raises(ValueError, match="checkpoint_s must be >= 0"):
+        episode_times(10.0, 11.5, 12.0, 12.0, updates=4, checkpoint_s=-1.0)
 
 
 def test_compiled_smoke_run_trains_end_to_end(tmp_path):
@@ -143,6 +164,42 @@ def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
     assert after["train_episodes"] == before["train_episodes"] + 2
     assert after["env_steps"] > before["env_steps"]
     assert after["updates"] == before["updates"] + 2 * 2
+    # metrics.jsonl lost nothing up to the checkpoint and holds no row twice: it was cut back to the checkpoint's
+    # length (the killed run's later rows, and any half-written line, dropped) before the resumed run appended.
+    rows = read_metrics(run_dir)  # every line parses
+    episodes = [r for r in rows if "episode/return" in r]
+    assert len(episodes) == after["prefill_episodes"] + after["train_episodes"]
+    assert [r["step"] for r in episodes] == sorted({r["step"] for r in episodes})  # one row per episode, in order
+    assert sum(r["episode/length"] for r in episodes) == after["env_steps"]
+    assert [r["step"] for r in rows] == sorted(r["step"] for r in rows)
+
+
+def test_resume_cuts_metrics_back_to_the_checkpoint_and_says_so(tmp_path, capsys):
+    """Rows past the checkpoint (here a half-written line, as a kill -9 mid-write leaves) are dropped on resume;
+    a metrics file shorter than the checkpoint recorded is kept as it is, with a one-line warning."""
+    run_dir = tmp_path / "run"
+    run_train(smoke_args(run_dir))
+    metrics = run_dir / "metrics.jsonl"
+    recorded = load_checkpoint(run_dir)["metrics_bytes"]
+    assert recorded == metrics.stat().st_size  # the run ended on a checkpoint
+    partial = '{"step": 99999, "updates": 7, "episode/ret'
+    with open(metrics, "a", encoding="utf-8") as f:
+        f.write(partial)
+    capsys.readouterr()
+    run_train(smoke_args(run_dir, train_episodes=3))
+    out = capsys.readouterr().out
+    assert f"metrics.jsonl: dropped the {len(partial)} bytes logged after that checkpoint" in out
+    rows = read_metrics(run_dir)
+    counters = load_checkpoint(run_dir)["counters"]
+    assert len([r for r in rows if "episode/return" in r]) == counters["prefill_episodes"] + counters["train_episodes"]
+    assert all(r["step"] != 99999 for r in rows)
+    # A file cut below the checkpoint's length: nothing to drop, the run appends to what is there and warns.
+    text = metrics.read_text()
+    metrics.write_text(text[: len(text) // 2].rsplit("\n", 1)[0] + "\n")
+    run_train(smoke_args(run_dir, train_episodes=4))
+    warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning: metrics.jsonl")]
+    assert len(warnings) == 1 and "shorter than when that checkpoint was written" in warnings[0]
+    assert load_checkpoint(run_dir)["counters"]["train_episodes"] == 4
 
 
 def test_init_from_pretrained_with_frozen_parts(tmp_path):

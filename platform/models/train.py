@@ -9,8 +9,11 @@
 Entry points: :class:`TrainArgs` + :func:`run_train` (``simreal train``), or
 :func:`train` with env factories. Re-running with the same ``run_dir`` resumes
 from ``checkpoints/latest.json`` and prints ``resuming from step N``.
-Metrics (``wm/...``, ``actor/...``, ``critic/...``, ``eval/...``, ``episode/...``)
-go to TensorBoard (``run_dir/tb``) and ``run_dir/metrics.jsonl``.
+Metrics (``wm/...``, ``actor/...``, ``critic/...``, ``eval/...``, ``episode/...``, and ``time/...``, where
+each training episode's wall clock went: :func:`episode_times`) go to TensorBoard (``run_dir/tb``) and
+``run_dir/metrics.jsonl``. Every checkpoint first flushes the metrics and records the JSONL file's length; a
+resume cuts the file back to it, so after a kill -9 the file holds each row up to the checkpoint once, then the
+resumed run's rows, with no line cut short.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_c
                          load_checkpoint, save_checkpoint)
 from .config import AgentName, Config, PresetName, apply_overrides, get_preset
 from .cpu_memory import retain_freed_memory
-from .logger import MetricsLogger, make_progress
+from .logger import MetricsLogger, make_progress, truncate_metrics
 from .nets import cpu_has_native_bf16
 from .replay import Replay
 from .rollout import EpisodeStats, episode_seed, random_policy, run_episode
@@ -112,6 +115,21 @@ def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] 
         return gym.make(env_id, **kwargs)
 
     return make
+
+
+def episode_times(t_start: float, t_rollout: float, t_updates: float, t_eval: float, updates: int,
+                  checkpoint_s: float) -> dict[str, float]:
+    """Where one training episode's wall clock went, from ``time.perf_counter`` marks, as ``time/...`` metrics in
+    seconds: the exploring rollout (acting included), its ``updates`` updates (replay sampling included) and their
+    mean, the evaluation (0 where the episode had none), and ``checkpoint_s``, the checkpoint written after the
+    previous episode (this row is logged before this episode's checkpoint, so that checkpoint keeps it)."""
+    marks = (t_start, t_rollout, t_updates, t_eval)
+    if any(b < a for a, b in zip(marks, marks[1:])) or checkpoint_s < 0:
+        raise ValueError(f"episode_times: the marks must not decrease and checkpoint_s must be >= 0, "
+                         f"got {marks}, {checkpoint_s=}")
+    return {"time/rollout_s": t_rollout - t_start, "time/updates_s": t_updates - t_rollout,
+            "time/update_s": (t_updates - t_rollout) / max(updates, 1), "time/eval_s": t_eval - t_updates,
+            "time/checkpoint_s": checkpoint_s}
 
 
 def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
@@ -205,9 +223,10 @@ class Trainer:
                        "are emulated and slower than float32 here (see nets.cpu_has_native_bf16); float32 trains faster")
         self.replay = Replay(cfg.loop.replay_capacity_steps, seed=seed, action_dim=self.action_dim)
         self.resumed_from: int | None = None
+        purge_step: int | None = None
         ckpt_file = find_checkpoint(self.run_dir)
         if ckpt_file is not None:
-            self._resume(ckpt_file, freeze)
+            purge_step = self._resume(ckpt_file, freeze)
         else:
             if init is not None:
                 load_agent_weights(self.agent, Path(init), camera, str(self.meta.get("env", "this run's env")))
@@ -215,11 +234,12 @@ class Trainer:
                 self.agent.freeze(freeze)
         if compile_updates:  # daydreaming / dreamerv2 only: TrainArgs refuses drqv2 with --compile
             self.agent.compile_updates()
-        self.logger = MetricsLogger(self.run_dir)
+        self.logger = MetricsLogger(self.run_dir, purge_step=purge_step)
         self._pending: dict[str, list[torch.Tensor]] = {}
 
     # ----- checkpoint --------------------------------------------------------------------------------------------
-    def _resume(self, ckpt_file: Path, freeze: tuple[str, ...]) -> None:
+    def _resume(self, ckpt_file: Path, freeze: tuple[str, ...]) -> int:
+        """Load the checkpoint and cut metrics.jsonl back to it; returns TensorBoard's purge step."""
         ckpt = torch.load(ckpt_file, map_location="cpu", weights_only=True)
         if ckpt.get("agent") != self.agent_name:
             raise ValueError(f"{self.run_dir} holds a {ckpt.get('agent')!r} run; asked to train {self.agent_name!r}")
@@ -237,8 +257,18 @@ class Trainer:
         self.print(f"resuming from step {self.counters['env_steps']} (env steps; "
                    f"{self.counters['train_episodes']} training episodes, {self.counters['updates']} updates, "
                    f"replay {self.replay.num_steps} frames in {self.replay.num_episodes} episodes)")
+        if "metrics_bytes" in ckpt:  # checkpoints written before this field: metrics.jsonl is kept as it is
+            extra = truncate_metrics(self.run_dir, int(ckpt["metrics_bytes"]))
+            if extra > 0:
+                self.print(f"metrics.jsonl: dropped the {extra} bytes logged after that checkpoint "
+                           f"(those steps run again)")
+            elif extra < 0:
+                self.print(f"warning: metrics.jsonl is {-extra} bytes shorter than when that checkpoint was written "
+                           f"(cut or replaced since); appending to it as it is")
+        return self.resumed_from + 1  # every row up to the checkpoint has step <= its env steps
 
     def save(self) -> Path:
+        metrics_bytes = self.logger.flush()  # what a resume from this checkpoint keeps of metrics.jsonl
         manifest = self.replay.save(self.run_dir / REPLAY_DIR)
         payload = {
             "format": CHECKPOINT_FORMAT,
@@ -253,6 +283,7 @@ class Trainer:
             "counters": dict(self.counters),
             "rng": _rng_state(self.device),
             "replay": manifest,
+            "metrics_bytes": metrics_bytes,
         }
         path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload)
         Replay.prune(self.run_dir / REPLAY_DIR, manifest["episode_ids"])
@@ -335,26 +366,36 @@ class Trainer:
                 self._flush_metrics()
                 self.save()
             # Episodes: one rollout, N updates, periodic evaluation and checkpoint.
+            checkpoint_s = 0.0  # the previous episode's checkpoint write, logged with the next episode's times
             while self.counters["train_episodes"] < loop.train_episodes:
                 e = self.counters["train_episodes"]
                 progress.update(task, description=f"episode {e + 1}/{loop.train_episodes} "
                                                   f"step {self.counters['env_steps']}")
+                t_start = time.perf_counter()
                 stats = self._collect(agent_policy(self.agent, explore=True), episode_seed(self.seed, 1, e))
                 self.logger.log({"episode/return": stats.return_, "episode/length": stats.length_steps,
                                  "episode/out_of_area": float(stats.out_of_area), "episode/prefill": 0.0},
                                 self.counters["env_steps"], self.counters["updates"])
+                t_rollout = time.perf_counter()
                 for _ in range(loop.updates_per_episode):
                     self._update()
                 self._flush_metrics()
+                t_updates = time.perf_counter()
                 self.counters["train_episodes"] += 1
                 if self.counters["train_episodes"] % loop.eval_every_episodes == 0 and loop.eval_episodes > 0:
                     last_eval = self.evaluate(loop.eval_episodes)
                     self.logger.log(last_eval, self.counters["env_steps"], self.counters["updates"])
                     progress.console.log(f"episode {self.counters['train_episodes']} step {self.counters['env_steps']}"
                                          f" eval return {last_eval['eval/return']:.1f}")
+                t_eval = time.perf_counter()
+                self.logger.log(episode_times(t_start, t_rollout, t_updates, t_eval, loop.updates_per_episode,
+                                              checkpoint_s),
+                                self.counters["env_steps"], self.counters["updates"])
+                checkpoint_s = 0.0
                 if (self.counters["train_episodes"] % loop.checkpoint_every_episodes == 0
                         or self.counters["train_episodes"] == loop.train_episodes):
                     self.save()
+                    checkpoint_s = time.perf_counter() - t_eval
                 progress.advance(task)
         self.logger.flush()
         return {"counters": dict(self.counters), "last_eval": last_eval, "wall_s": time.time() - t0,
