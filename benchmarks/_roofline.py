@@ -33,6 +33,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_flatten
 from torch.utils.flop_counter import flop_registry
 
+from _timing import median_seconds
+
 # Ops that move no data although their schemas are not views: allocations whose output is uninitialised memory, and
 # reshapes that alias their (fresh) input.
 _NO_DATA = {torch.ops.aten.empty.memory_format, torch.ops.aten.empty_strided.default, torch.ops.aten.empty_like.default,
@@ -180,9 +182,4 @@ def op_overhead_s(chain: int = 200, repeats: int = 20) -> float:
         x.sum().backward()
 
     n_ops = len(record_ops(run).ops)
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) / n_ops
+    return median_seconds((run,), repeats)[0] / n_ops

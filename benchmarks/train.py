@@ -73,6 +73,7 @@ import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 from _roofline import RooflineMode, measured_op_seconds, memory_bandwidth_curve, op_overhead_s, record_ops
+from _timing import median_seconds
 from simreal.models import losses
 from simreal.models.agent_base import resolve_device
 from simreal.models.agents import make_agent
@@ -272,23 +273,6 @@ class Straightforward:
 
 # ----- measurement ----------------------------------------------------------------------------------------------------
 
-def median_seconds(fns: tuple[Callable[[], object], ...], repeats: int, warmup: int = 2) -> list[float]:
-    """Median seconds of each function; repetitions alternate between them so all see the same machine load,
-    after ``warmup`` untimed calls of each (the first calls pay for oneDNN primitive creation and allocation)."""
-    for _ in range(warmup):
-        for fn in fns:
-            fn()
-    times: list[list[float]] = [[] for _ in fns]
-    for _ in range(repeats):
-        for fn, fn_times in zip(fns, times):
-            sync()
-            t = time.perf_counter()
-            fn()
-            sync()
-            fn_times.append(time.perf_counter() - t)
-    return [statistics.median(t) for t in times]
-
-
 def count_flops(fn: Callable[[], object]) -> int:
     with FlopCounterMode(display=False) as counter:
         fn()
@@ -355,7 +339,7 @@ def bench_preset(preset: str, repeats: int, rate: float, action_dim: int = 3, ov
         # On a shared machine the rate drifts: measure it right before and after each timing, use the mean.
         rate_before = matmul_rate_flops(seconds=0.5) if rate <= 0 else rate
         t_fast, t_naive, *t_comp = median_seconds((fast_fn, naive_fn) + ((comp_fn,) if comp is not None else ()),
-                                                  repeats)
+                                                  repeats, sync=sync)
         local_rate = 0.5 * (rate_before + (matmul_rate_flops(seconds=0.5) if rate <= 0 else rate))
         rows.append({"preset": preset, "part": part, "B": B, "T": T, "flops": flops, "naive_flops": naive_flops,
                      "floor_s": flops / local_rate, "fast_s": t_fast, "naive_s": t_naive, "rate": local_rate})
@@ -430,7 +414,7 @@ def print_roofline(preset: str, rows: list[dict], ops: dict[str, RooflineMode],
 
 
 def _median_s(fn: Callable[[], object], repeats: int) -> float:
-    return median_seconds((fn,), repeats)[0]
+    return median_seconds((fn,), repeats, sync=sync)[0]
 
 
 def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3, overrides: tuple[str, ...] = (),
@@ -508,7 +492,7 @@ def bench_breakdown(preset: str, repeats: int, rate: float, action_dim: int = 3,
                 F.conv2d(x_g, w_g, b_g, conv.stride).backward(grad)
 
             im_fwd_s = _median_s(lambda: small_output_conv2d(x, w, conv.bias, conv.stride), repeats)
-            im_all_s, dnn_all_s = median_seconds((im2col_fwd_bwd, onednn_fwd_bwd), repeats)
+            im_all_s, dnn_all_s = median_seconds((im2col_fwd_bwd, onednn_fwd_bwd), repeats, sync=sync)
             print(f"  {'  as im2col (trained so)':<26} {flops / im_fwd_s / 1e9:>9.1f}  fwd + d input + d weight + d bias: "
                   f"{im_all_s * 1e3:.1f} ms ({3 * flops / im_all_s / 1e9:.1f} GF/s), oneDNN {dnn_all_s * 1e3:.1f} ms "
                   f"({3 * flops / dnn_all_s / 1e9:.1f} GF/s)")

@@ -18,7 +18,6 @@ import torch
 
 from simreal.models import EvalArgs, TrainArgs, load_policy, run_evaluate, run_train
 from simreal.models.checkpoint import load_checkpoint
-from simreal.models.train import episode_times
 
 torch.set_num_threads(1)
 
@@ -66,7 +65,6 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
     assert sum(r[k] for r in times for k in parts) <= summary["wall_s"]
     assert all(r["time/updates_s"] > 0 and r["time/rollout_s"] > 0 for r in times)
     assert times[0]["time/checkpoint_s"] == 0 and times[1]["time/checkpoint_s"] > 0
-    assert [r["time/update_s"] * 2 for r in times] == pytest.approx([r["time/updates_s"] for r in times])
     # Re-running with the same run dir resumes (and, with more episodes, continues), here with --device auto:
     # the CPU on this machine; on a GPU machine, a CPU run resumed on the GPU.
     capsys.readouterr()
@@ -85,16 +83,6 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
         assert saved["config"]["world_model"]["reward_loss_scale"] == 10.0
         with pytest.raises(ValueError, match="world_model.reward_loss_scale=10.0"):
             run_train(smoke_args(run_set, agent, train_episodes=0, set=("world_model.reward_loss_scale=3",)))
-
-
-def test_episode_times_split_the_marks_and_refuse_decreasing_ones():
-    times = episode_times(10.0, 11.5, 15.5, 15.75, updates=4, checkpoint_s=0.25)
-    assert times == {"time/rollout_s": 1.5, "time/updates_s": 4.0, "time/update_s": 1.0, "time/eval_s": 0.25,
-                     "time/checkpoint_s": 0.25}
-    with pytest.raises(ValueError, match="episode_times: the marks must not decrease"):
-        episode_times(10.0, 11.5, 11.0, 12.0, updates=4, checkpoint_s=0.0)
-    with pytest.raises(ValueError, match="checkpoint_s must be >= 0"):
-        episode_times(10.0, 11.5, 12.0, 12.0, updates=4, checkpoint_s=-1.0)
 
 
 def test_compiled_smoke_run_trains_end_to_end(tmp_path):

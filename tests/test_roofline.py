@@ -2,12 +2,15 @@
 
 import importlib.util
 import pathlib
+import sys
 
 import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-_PATH = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "_roofline.py"
+_BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
+sys.path.insert(0, str(_BENCHMARKS))  # _roofline imports its sibling _timing, as benchmarks/train.py runs it
+_PATH = _BENCHMARKS / "_roofline.py"
 _spec = importlib.util.spec_from_file_location("_roofline", _PATH)
 roofline = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(roofline)

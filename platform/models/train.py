@@ -10,7 +10,7 @@ Entry points: :class:`TrainArgs` + :func:`run_train` (``simreal train``), or
 :func:`train` with env factories. Re-running with the same ``run_dir`` resumes
 from ``checkpoints/latest.json`` and prints ``resuming from step N``.
 Metrics (``wm/...``, ``actor/...``, ``critic/...``, ``eval/...``, ``episode/...``, and ``time/...``, where
-each training episode's wall clock went: :func:`episode_times`) go to TensorBoard (``run_dir/tb``) and
+each training episode's wall clock went) go to TensorBoard (``run_dir/tb``) and
 ``run_dir/metrics.jsonl``. Every checkpoint first flushes the metrics and records the JSONL file's length; a
 resume cuts the file back to it, so after a kill -9 the file holds each row up to the checkpoint once, then the
 resumed run's rows, with no line cut short.
@@ -115,21 +115,6 @@ def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] 
         return gym.make(env_id, **kwargs)
 
     return make
-
-
-def episode_times(t_start: float, t_rollout: float, t_updates: float, t_eval: float, updates: int,
-                  checkpoint_s: float) -> dict[str, float]:
-    """Where one training episode's wall clock went, from ``time.perf_counter`` marks, as ``time/...`` metrics in
-    seconds: the exploring rollout (acting included), its ``updates`` updates (replay sampling included) and their
-    mean, the evaluation (0 where the episode had none), and ``checkpoint_s``, the checkpoint written after the
-    previous episode (this row is logged before this episode's checkpoint, so that checkpoint keeps it)."""
-    marks = (t_start, t_rollout, t_updates, t_eval)
-    if any(b < a for a, b in zip(marks, marks[1:])) or checkpoint_s < 0:
-        raise ValueError(f"episode_times: the marks must not decrease and checkpoint_s must be >= 0, "
-                         f"got {marks}, {checkpoint_s=}")
-    return {"time/rollout_s": t_rollout - t_start, "time/updates_s": t_updates - t_rollout,
-            "time/update_s": (t_updates - t_rollout) / max(updates, 1), "time/eval_s": t_eval - t_updates,
-            "time/checkpoint_s": checkpoint_s}
 
 
 def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
@@ -388,8 +373,11 @@ class Trainer:
                     progress.console.log(f"episode {self.counters['train_episodes']} step {self.counters['env_steps']}"
                                          f" eval return {last_eval['eval/return']:.1f}")
                 t_eval = time.perf_counter()
-                self.logger.log(episode_times(t_start, t_rollout, t_updates, t_eval, loop.updates_per_episode,
-                                              checkpoint_s),
+                # Where this episode's wall clock went, in seconds: the exploring rollout (acting included), its
+                # updates (replay sampling included), the evaluation (0 where it had none), and the checkpoint
+                # written after the previous episode (logged here, before this episode's checkpoint keeps the row).
+                self.logger.log({"time/rollout_s": t_rollout - t_start, "time/updates_s": t_updates - t_rollout,
+                                 "time/eval_s": t_eval - t_updates, "time/checkpoint_s": checkpoint_s},
                                 self.counters["env_steps"], self.counters["updates"])
                 checkpoint_s = 0.0
                 if (self.counters["train_episodes"] % loop.checkpoint_every_episodes == 0
