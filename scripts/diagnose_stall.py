@@ -1,7 +1,7 @@
 """Why a Reach agent stalls short of the goal: what its replay covers, what its reward head and critic believe,
 whether its dynamics use the action, and how hard imagination pushes its exploration noise down.
 
-    python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6]
+    python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6] [--reward-ensemble]
 
 RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it); the datasets
 must record the true EE and goal positions (``simreal collect`` or ``simreal evaluate --record``), e.g. random
@@ -24,6 +24,8 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
 5. ``--noise-sigmas``: runs the policy's mean action plus pink (1/f) noise of each std in the real env
    (6 episodes each) and reports the share of frames near the goal: does action noise on this policy reach
    the region its replay lacks?
+6. ``--reward-ensemble``: the mean and spread of an ensemble of reward heads (``disagreement_target='reward'``)
+   by distance band: the run's own, or one fit to its replay. Is the spread largest where the head is wrong?
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import simreal.sim  # noqa: E402,F401  (registers the envs)
 from simreal import constants as C  # noqa: E402
 from simreal.data import EpisodeDataset  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
+from simreal.models.explore import Disagreement, ensemble_targets  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
 from simreal.models.train import to_torch_batch  # noqa: E402
@@ -71,24 +74,76 @@ def replay_coverage(replay: Replay) -> None:
 
 
 @torch.no_grad()
-def value_by_distance(agent, datasets: list[str]) -> None:
+def dataset_states(agent, datasets: list[str]) -> dict[str, np.ndarray]:
+    """Every frame but each episode's first (which has no reward) of the datasets: EE-goal distance, true reward,
+    the posterior model state s_t (N, F), the reward head's prediction and the critic's value."""
     keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
-    dist, reward, reward_hat, value = [], [], [], []
+    out: dict[str, list[np.ndarray]] = {"dist": [], "reward": [], "state": [], "reward_hat": [], "value": []}
     for path in datasets:
         for ep in EpisodeDataset.open(path).iter_episodes(keys=keys):
             _, state, r_hat, _ = episode_features(agent, ep)
             v = agent.critic(torch.as_tensor(state)).reshape(len(state)).numpy()
             d = np.linalg.norm(np.asarray(ep[C.KEY_EE_POS_TRUE]) - np.asarray(ep[C.KEY_GOAL_POS]), axis=1)
-            for out, x in ((dist, d), (reward, ep[C.KEY_REWARD]), (reward_hat, r_hat), (value, v)):
-                out.append(np.asarray(x)[1:])  # frame 0 has no reward
-    dist, reward, reward_hat, value = map(np.concatenate, (dist, reward, reward_hat, value))
-    print("| EE-goal distance cm | frames | true reward | reward head | critic value |")
-    print("|---|---:|---:|---:|---:|")
+            for key, x in (("dist", d), ("reward", ep[C.KEY_REWARD]), ("state", state), ("reward_hat", r_hat),
+                           ("value", v)):
+                out[key].append(np.asarray(x)[1:])
+    return {key: np.concatenate(x) for key, x in out.items()}
+
+
+def print_by_distance(dist: np.ndarray, columns: dict[str, tuple[np.ndarray, str]]) -> None:
+    """A Markdown table of each column's mean per EE-goal distance band (BANDS_M); columns: name -> (values, fmt)."""
+    print("| EE-goal distance cm | frames | " + " | ".join(columns) + " |")
+    print("|---|---:|" + "---:|" * len(columns))
     for lo, hi in zip(BANDS_M[:-1], BANDS_M[1:]):
         m = (dist >= lo) & (dist < hi)
         if m.any():
-            print(f"| {100 * lo:.0f}-{100 * hi:.0f} | {m.sum()} | {reward[m].mean():.3f} | {reward_hat[m].mean():.3f} | "
-                  f"{value[m].mean():.1f} |")
+            cells = " | ".join(format(values[m].mean(), fmt) for values, fmt in columns.values())
+            print(f"| {100 * lo:.0f}-{100 * hi:.0f} | {m.sum()} | {cells} |")
+
+
+def value_by_distance(states: dict[str, np.ndarray]) -> None:
+    print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
+                                       "reward head": (states["reward_hat"], ".3f"),
+                                       "critic value": (states["value"], ".1f")})
+
+
+def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndarray], batch: int, seq_len: int,
+                                batches: int = 120, steps: int = 4000) -> None:
+    """The spread of an ensemble of reward heads (models/explore.py, disagreement_target='reward') by distance
+    band: the run's own ensemble if it trained one, else a fresh one with the run's BehaviorConfig sizes, fit
+    (``steps`` Adam steps, minibatches of 1024 frames) to the posterior states of ``batches`` replay batches. Its
+    spread is what reward + kappa * spread adds where the replay has no data."""
+    cfg = agent.ac_cfg
+    ens = agent.explorer if cfg.intrinsic_scale > 0 and cfg.disagreement_target == "reward" else None
+    if ens is None:
+        torch.manual_seed(0)
+        feats, targets = [], []
+        with torch.no_grad():
+            for _ in range(batches):
+                data = to_torch_batch(replay.sample_sequences(batch, seq_len))
+                _, post, _ = agent.world_model.loss(data)
+                f, r, keep = ensemble_targets(post, data["reward"], data["is_first"], "reward")
+                feats.append(f[keep])
+                targets.append(r[keep])
+        feats, targets = torch.cat(feats), torch.cat(targets)
+        ens = Disagreement(feats.shape[-1], 1, cfg.disagreement_models, cfg.disagreement_units, normalise=False)
+        opt = torch.optim.Adam(ens.parameters(), lr=cfg.disagreement_lr)
+        for _ in range(steps):
+            idx = torch.randint(len(feats), (1024,))
+            loss = ens.loss(feats[idx], targets[idx], torch.ones(len(idx), dtype=torch.bool))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        print(f"a fresh ensemble of {ens.models} x {ens.units} units, {steps} steps on {len(feats)} replay states: "
+              f"squared error per member {float(loss) / ens.models:.2e}")
+    else:
+        print(f"the run's own ensemble ({ens.models} x {ens.units} units; kappa = intrinsic_scale = {cfg.intrinsic_scale:g})")
+    with torch.no_grad():
+        pred = ens(torch.as_tensor(states["state"]))[..., 0]  # (K, N)
+    print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
+                                       "reward head": (states["reward_hat"], ".3f"),
+                                       "ensemble mean": (pred.mean(0).numpy(), ".3f"),
+                                       "ensemble std": (pred.std(0, unbiased=False).numpy(), ".4f")})
 
 
 @torch.no_grad()
@@ -202,6 +257,7 @@ def main() -> None:
     ap.add_argument("run_dir", type=pathlib.Path)
     ap.add_argument("datasets", nargs="+")
     ap.add_argument("--noise-sigmas", type=float, nargs="*", default=[])
+    ap.add_argument("--reward-ensemble", action="store_true", help="section 6 (trains a fresh ensemble if the run has none)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -214,7 +270,8 @@ def main() -> None:
     print("\n## 1. replay coverage")
     replay_coverage(replay)
     print("\n## 2. reward head and critic by EE-goal distance (posterior states of the datasets)")
-    value_by_distance(agent, args.datasets)
+    states = dataset_states(agent, args.datasets)
+    value_by_distance(states)
     print("\n## 3. action conditioning (the datasets' first episodes)")
     action_conditioning(agent, args.datasets)
     print("\n## 4. exploration pressure (imagined rollouts from replay batches)")
@@ -222,6 +279,9 @@ def main() -> None:
     if args.noise_sigmas:
         print("\n## 5. pink action noise on the policy's mean, real env")
         noise_coverage(agent, ckpt["meta"]["env"], args.noise_sigmas)
+    if args.reward_ensemble:
+        print("\n## 6. an ensemble of reward heads by EE-goal distance (posterior states of the datasets)")
+        reward_ensemble_by_distance(agent, replay, states, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"])
 
 
 if __name__ == "__main__":

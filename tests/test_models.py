@@ -525,7 +525,7 @@ def _cluster_posterior(centre: float, B: int = 8, T: int = 6, seed: int = 0):
 
 
 def test_disagreement_is_larger_away_from_the_training_data():
-    from simreal.models.explore import Disagreement
+    from simreal.models.explore import Disagreement, ensemble_targets
 
     torch.manual_seed(0)
     ens = Disagreement(feature_dim=10, target_dim=4, models=5, units=32)
@@ -533,7 +533,7 @@ def test_disagreement_is_larger_away_from_the_training_data():
     is_first = torch.zeros(8, 6, dtype=torch.bool)
     first_loss = None
     for step in range(300):
-        loss = ens.loss(_cluster_posterior(0.0, seed=step), is_first)
+        loss = ens.loss(*ensemble_targets(_cluster_posterior(0.0, seed=step), torch.zeros(8, 6), is_first, "stoch"))
         first_loss = first_loss if first_loss is not None else float(loss.detach())
         opt.zero_grad()
         loss.backward()
@@ -549,7 +549,7 @@ def test_disagreement_is_larger_away_from_the_training_data():
 
 
 def test_disagreement_loss_matches_hand_computation_and_skips_episode_starts():
-    from simreal.models.explore import Disagreement
+    from simreal.models.explore import Disagreement, ensemble_targets
 
     torch.manual_seed(0)
     ens = Disagreement(feature_dim=10, target_dim=4, models=3, units=8)
@@ -566,20 +566,50 @@ def test_disagreement_loss_matches_hand_computation_and_skips_episode_starts():
             pred = ens(feats[b, t])  # (K, O)
             errors.append((pred - post.stoch[b, t + 1]).square().mean(-1))  # (K,)
     expected = torch.stack(errors).mean(0).sum()
-    torch.testing.assert_close(ens.loss(post, is_first), expected)
+    torch.testing.assert_close(ens.loss(*ensemble_targets(post, torch.zeros(2, 5), is_first, "stoch")), expected)
     assert ens(feats).shape == (3, 2, 5, 4)
     # before any normalisation update the reward is the raw spread: population std over members, mean over dims
     torch.testing.assert_close(ens.intrinsic_reward(feats), ens(feats).std(0, unbiased=False).mean(-1).detach())
 
 
-def test_exploration_bonus_enters_the_imagined_reward_only_when_enabled():
+def test_reward_ensemble_targets_each_frame_but_episode_starts_and_keeps_reward_units():
+    """disagreement_target='reward': s_t -> r_t on every frame but the first of an episode (which has no reward),
+    and the bonus is the raw spread in reward units, not divided by its running mean."""
+    from simreal.models.explore import Disagreement, ensemble_targets
+
+    torch.manual_seed(0)
+    ens = Disagreement(feature_dim=10, target_dim=1, models=3, units=8, normalise=False)
+    post = _cluster_posterior(0.0, B=2, T=5)
+    reward = torch.rand(2, 5)
+    is_first = torch.zeros(2, 5, dtype=torch.bool)
+    is_first[:, 0] = True
+    is_first[1, 3] = True
+    reward[1, 3] = 100.0  # a first frame's reward, which must not count
+    feats = post.features()
+    errors = [(ens(feats[b, t])[:, 0] - reward[b, t]).square() for b in range(2) for t in range(5)
+              if not is_first[b, t]]
+    expected = torch.stack(errors).mean(0).sum()
+    torch.testing.assert_close(ens.loss(*ensemble_targets(post, reward, is_first, "reward")), expected)
+    raw = ens(feats).std(0, unbiased=False).mean(-1).detach()
+    torch.testing.assert_close(ens.intrinsic_reward(feats, update_norm=True), raw)
+    torch.testing.assert_close(ens.intrinsic_reward(feats), raw)  # the running mean is tracked, not divided by
+    assert float(ens.reward_mean) > 0.0
+    with pytest.raises(ValueError, match="ensemble target must be 'stoch' or 'reward'"):
+        ensemble_targets(post, reward, is_first, "embed")
+
+
+@pytest.mark.parametrize("target", ["stoch", "reward"])
+def test_exploration_bonus_enters_the_imagined_reward_only_when_enabled(target):
     torch.manual_seed(0)
     plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
     assert plain.explorer is None and "explore" not in plain.optimizers
     cfg = get_preset("smoke")
     cfg.behavior.intrinsic_scale = 2.0
+    cfg.behavior.disagreement_target = target
     torch.manual_seed(0)
     agent = make_agent("daydreaming", cfg, action_dim=3)
+    assert agent.explorer.target_dim == (1 if target == "reward" else agent.world_model.rssm.stoch_dim)
+    assert agent.explorer.normalise == (target == "stoch")
     post, _ = agent.update_world_model(seq_batch())
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.explorer.parameters())
     plain.load_state_dict({k: v for k, v in agent.state_dict().items() if not k.startswith("explorer.")})
@@ -590,6 +620,41 @@ def test_exploration_bonus_enters_the_imagined_reward_only_when_enabled():
         bonus = agent.explorer.intrinsic_reward(feats[1:])
     torch.testing.assert_close(reward, reward_plain + 2.0 * bonus)
     assert float(bonus.min()) > 0.0
+
+
+def test_intrinsic_grad_lets_the_bonus_reach_the_imagined_features():
+    """behavior.intrinsic_grad: the imagined reward's gradient to the features gains intrinsic_scale times the
+    spread's gradient (same values as without it); without it the bonus adds nothing to that gradient."""
+    torch.manual_seed(0)
+    cfg = get_preset("smoke")
+    cfg.behavior.actor_grad = "dynamics"
+    cfg.behavior.intrinsic_scale = 3.0
+    cfg.behavior.disagreement_target = "reward"
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    post, _ = agent.update_world_model(seq_batch())
+    plain_cfg = copy.deepcopy(cfg)
+    plain_cfg.behavior.intrinsic_scale = 0.0
+    plain = make_agent("daydreaming", plain_cfg, action_dim=3)
+    plain.load_state_dict({k: v for k, v in agent.state_dict().items() if not k.startswith("explorer.")})
+    feats = agent.imagine(post.flatten(), 3)["features"].detach()
+
+    def reward_and_grad(model):
+        x = feats.clone().requires_grad_(True)
+        reward = model.imagined_targets(x)[0]
+        return reward.detach(), torch.autograd.grad(reward.sum(), x)[0]
+
+    r_plain, g_plain = reward_and_grad(plain)
+    r_nograd, g_nograd = reward_and_grad(agent)
+    agent.ac_cfg.intrinsic_grad = True
+    r_grad, g_grad = reward_and_grad(agent)
+    x = feats[1:].clone().requires_grad_(True)
+    (g_spread,) = torch.autograd.grad(agent.explorer.intrinsic_reward(x, grad=True).sum(), x)
+    torch.testing.assert_close(r_grad, r_nograd)
+    torch.testing.assert_close(g_nograd, g_plain)
+    torch.testing.assert_close(g_grad[1:] - g_plain[1:], 3.0 * g_spread)
+    assert float(g_spread.abs().sum()) > 0.0
+    with pytest.raises(ValueError, match="intrinsic_grad needs actor_grad='dynamics'"):
+        dataclasses.replace(cfg.behavior, actor_grad="reinforce", intrinsic_grad=True)
 
 
 # ----- save / load ---------------------------------------------------------------------------------------------------
@@ -751,6 +816,7 @@ def test_config_validation_names_the_field():
                          ("loop.batch_size=-1", "batch_size must be > 0"),
                          ("behavior.actor_grad=sideways", "actor_grad"),
                          ("behavior.intrinsic_scale=-0.1", "intrinsic_scale must be >= 0"),
+                         ("behavior.disagreement_target=embed", "disagreement_target must be 'stoch' or 'reward'"),
                          ("behavior.disagreement_models=1", "disagreement_models must be >= 2"),
                          ("behavior.disagreement_units=0", "disagreement_units must be > 0")):
         with pytest.raises(ValueError, match=message):

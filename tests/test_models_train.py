@@ -220,6 +220,11 @@ def test_exploration_ensemble_trains_end_to_end_and_starts_fresh_on_init(tmp_pat
     assert float(ckpt["model"]["explorer.reward_mean"]) > 0.0
     logged = {k for record in read_metrics(run_dir) for k in record}
     assert {"explore/loss", "explore/disagreement"} <= logged
+    # an init checkpoint whose ensemble has another target (other sizes) also starts this run's ensemble fresh
+    reward_run = tmp_path / "explore_reward"
+    run_train(smoke_args(reward_run, init=run_dir, set=("behavior.intrinsic_scale=0.5",
+                                                        "behavior.disagreement_target=reward")))
+    assert load_checkpoint(reward_run)["model"]["explorer.w2"].shape[-1] == 1
 
 
 def test_evaluate_prints_the_paper_table_and_records_a_dataset(tmp_path, capsys):

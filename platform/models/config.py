@@ -160,8 +160,16 @@ class BehaviorConfig:
     critic_lr: float = 1e-4
     """Adam learning rate of the critic."""
     intrinsic_scale: float = 0.0
-    """Weight of the Plan2Explore disagreement bonus (models/explore.py, normalised to mean 1) added to the imagined
-    reward of eq. (4) during training; 0 disables it and builds no ensemble (not in the paper)."""
+    """Weight of the ensemble-disagreement bonus (models/explore.py) added to the imagined reward of eq. (4) during
+    training; 0 disables it and builds no ensemble (not in the paper). With ``disagreement_target='stoch'`` it
+    multiplies a spread normalised to mean 1; with ``'reward'`` a spread in reward units (the kappa of reward +
+    kappa * std, an upper confidence bound)."""
+    disagreement_target: Literal["stoch", "reward"] = "stoch"
+    """What the ensemble predicts from s_t: 'stoch', the next stochastic state z_{t+1} (Plan2Explore); 'reward',
+    the reward r_t (an ensemble of reward heads: optimism where the reward is unknown)."""
+    intrinsic_grad: bool = False
+    """Differentiate the bonus through the imagined features (with actor_grad='dynamics'), so that the actor climbs
+    it directly, as it climbs eq. (4)'s reward; False: the actor sees it only through the critic."""
     disagreement_models: int = 4
     """Members of the disagreement ensemble (used only when intrinsic_scale > 0)."""
     disagreement_units: int = 64
@@ -178,6 +186,11 @@ class BehaviorConfig:
         _unit_interval(self, "discount", "lambda_")
         if self.actor_grad not in ("reinforce", "dynamics"):
             raise ValueError(f"BehaviorConfig.actor_grad must be 'reinforce' or 'dynamics', got {self.actor_grad=}")
+        if self.intrinsic_grad and self.actor_grad != "dynamics":
+            raise ValueError(f"BehaviorConfig.intrinsic_grad needs actor_grad='dynamics' (only it differentiates the "
+                             f"imagined rewards), got {self.actor_grad=}")
+        if self.disagreement_target not in ("stoch", "reward"):
+            raise ValueError(f"BehaviorConfig.disagreement_target must be 'stoch' or 'reward', got {self.disagreement_target=}")
         if not self.actor_max_std > self.actor_min_std:
             raise ValueError(f"BehaviorConfig.actor_max_std must exceed actor_min_std, got {self.actor_max_std=}, {self.actor_min_std=}")
 

@@ -12,7 +12,7 @@ from simreal.constants import OBS_IMAGE
 from . import losses
 from .agent_base import Agent, _clip_and_step
 from .config import BehaviorConfig, WorldModelConfig
-from .explore import Disagreement
+from .explore import Disagreement, ensemble_targets
 from .nets import check_shape, full_precision, mlp
 from .rssm import RSSMState
 from .world_model import Representation, WorldModel
@@ -64,8 +64,10 @@ class DreamerAgent(Agent):
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.explorer: Disagreement | None = None
         if ac_cfg.intrinsic_scale > 0.0:
-            self.explorer = Disagreement(feat, self.world_model.rssm.stoch_dim, ac_cfg.disagreement_models,
-                                         ac_cfg.disagreement_units)
+            by_reward = ac_cfg.disagreement_target == "reward"
+            self.explorer = Disagreement(feat, 1 if by_reward else self.world_model.rssm.stoch_dim,
+                                         ac_cfg.disagreement_models, ac_cfg.disagreement_units,
+                                         normalise=not by_reward)
         self._build_optimizers()
         self._wm_loss = self.world_model_loss
         self._behavior_losses = self.behavior_losses
@@ -161,7 +163,8 @@ class DreamerAgent(Agent):
             self.world_model.update_momentum()
         self._last_post = post.detach()
         if "explore" in self.optimizers:
-            e_loss = self.explorer.loss(self._last_post, batch["is_first"])
+            e_loss = self.explorer.loss(*ensemble_targets(self._last_post, batch["reward"], batch["is_first"],
+                                                          self.ac_cfg.disagreement_target))
             opt = self.optimizers["explore"]
             opt.zero_grad(set_to_none=True)
             e_loss.backward()
@@ -200,8 +203,8 @@ class DreamerAgent(Agent):
         feats: (H+1, N, F) imagined features. Returns reward (H, N), slow value (H+1, N), V_lambda (H, N) and
         the cumulative imagined discount (H, N, no gradient; zero where the start state was terminal). With
         ``actor_grad='dynamics'`` the first three carry gradients to ``feats``. With an exploration ensemble
-        (``intrinsic_scale > 0``) the reward includes ``intrinsic_scale`` times its normalised disagreement
-        (no gradient; ``update_norm`` updates the running mean it is normalised by).
+        (``intrinsic_scale > 0``) the reward includes ``intrinsic_scale`` times its disagreement (with a gradient
+        to ``feats`` only if ``intrinsic_grad``; ``update_norm`` updates its running mean).
         """
         cfg = self.ac_cfg
         N = feats.shape[1]
@@ -209,7 +212,7 @@ class DreamerAgent(Agent):
             reward, cont_logit = self.world_model.heads(feats[1:])  # (H, N), eq. (4)
             if self.explorer is not None:
                 with full_precision(feats.device.type):  # the ensemble's spread in float32 under bf16 autocast
-                    bonus = self.explorer.intrinsic_reward(feats[1:].detach(), update_norm)  # feats are float32
+                    bonus = self.explorer.intrinsic_reward(feats[1:], update_norm, grad=cfg.intrinsic_grad)
                 reward = reward + cfg.intrinsic_scale * bonus
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)

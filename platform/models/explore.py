@@ -1,17 +1,23 @@
-"""Directed exploration: Plan2Explore's ensemble disagreement as an intrinsic reward in imagination.
+"""Directed exploration: an ensemble's disagreement as an intrinsic reward in imagination.
 
 Not in the DayDreaming paper; an opt-in (``BehaviorConfig.intrinsic_scale > 0``) for the failure that
 studies/learning measured on Reach: runs whose policy settles a few centimetres from the goal never collect
-frames near it, so the reward head and the critic stay flat exactly where the return is made.
+frames near it, so the reward head and the critic stay flat (or fall) exactly where the return is made.
 
-Following Sekar et al. 2020 ("Planning to Explore via Self-Supervised World Models") and DreamerV2's
-``expl.py``: K small MLPs, initialised differently and trained on the same posterior states, each predict the
-next step's stochastic state z_{t+1} from s_t = (h_t, z_t). Where the replay holds many transitions they agree;
-where it holds none they disagree. The intrinsic reward of a state is the ensemble's standard deviation, averaged
-over the target's dimensions (:meth:`Disagreement.intrinsic_reward`); divided by a running mean of itself
-(DreamerV2's ``StreamNorm``) it is added, times ``intrinsic_scale``, to the imagined reward of eq. (4).
+K small MLPs, initialised differently and trained on the same posterior states s_t = (h_t, z_t), each predict a
+target from s_t. Where the replay holds many states they agree; where it holds none they disagree. The intrinsic
+reward of a state is the ensemble's standard deviation, averaged over the target's dimensions
+(:meth:`Disagreement.intrinsic_reward`), added times ``intrinsic_scale`` to the imagined reward of eq. (4). Two
+targets (``BehaviorConfig.disagreement_target``, built by :func:`ensemble_targets`):
 
-Shapes are batch-major like the rest of simreal.models: features (..., F), predictions (K, ..., G*C).
+- ``"stoch"``: Plan2Explore (Sekar et al. 2020, "Planning to Explore via Self-Supervised World Models";
+  DreamerV2's ``expl.py``): the next stochastic state z_{t+1}. The spread is divided by a running mean of itself
+  (DreamerV2's ``StreamNorm``), so the bonus is relative novelty, the same everywhere the replay does not reach.
+- ``"reward"``: the reward r_t of eq. (4)'s target, i.e. an ensemble of reward heads. The spread is kept in
+  reward units, so reward + scale * spread is an upper confidence bound on the reward (optimism under
+  uncertainty): the bonus is largest where the reward itself is unknown, not wherever the latent is novel.
+
+Shapes are batch-major like the rest of simreal.models: features (..., F), predictions (K, ..., O).
 """
 
 from __future__ import annotations
@@ -24,15 +30,39 @@ from .nets import check_shape, elu
 from .rssm import RSSMState
 
 
-class Disagreement(nn.Module):
-    """An ensemble of ``models`` one-hidden-layer MLPs s_t -> z_{t+1}, evaluated as one matmul and one bmm."""
+def ensemble_targets(post: RSSMState, reward: torch.Tensor, is_first: torch.Tensor, target: str,
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Inputs (B, T', F), targets (B, T', O) and a keep mask (B, T') for the ensemble, from posterior sequences.
 
-    def __init__(self, feature_dim: int, target_dim: int, models: int, units: int, norm_momentum: float = 0.99):
+    ``"stoch"``: s_t -> z_{t+1} for t < T - 1, skipped where ``is_first[:, t + 1]`` (across an episode boundary
+    nothing is predictable). ``"reward"``: s_t -> r_t, skipped where ``is_first[:, t]`` (the first frame of an
+    episode carries no reward). Everything is detached: gradients reach only the ensemble.
+    """
+    B, T = is_first.shape
+    check_shape(f"ensemble posterior deter (B, T = {B}, {T})", post.deter, (B, T, None))
+    features = post.features().detach()
+    if target == "stoch":
+        return features[:, :-1], post.stoch.detach()[:, 1:], ~is_first[:, 1:]
+    if target == "reward":
+        check_shape(f"ensemble reward (B, T = {B}, {T})", reward, (B, T))
+        return features, reward.detach().to(features.dtype)[..., None], ~is_first
+    raise ValueError(f"ensemble target must be 'stoch' or 'reward', got {target!r}")
+
+
+class Disagreement(nn.Module):
+    """An ensemble of ``models`` one-hidden-layer MLPs s_t -> target, evaluated as one matmul and one bmm.
+
+    ``normalise``: :meth:`intrinsic_reward` divides the spread by its running mean (Plan2Explore); otherwise the
+    spread stays in the target's units and the running mean is only tracked, for the ``explore/disagreement`` metric.
+    """
+
+    def __init__(self, feature_dim: int, target_dim: int, models: int, units: int, norm_momentum: float = 0.99,
+                 normalise: bool = True):
         super().__init__()
         if models < 2:
             raise ValueError(f"Disagreement needs at least 2 models for a spread, got {models=}")
         self.feature_dim, self.target_dim, self.models, self.units = feature_dim, target_dim, models, units
-        self.norm_momentum = norm_momentum
+        self.norm_momentum, self.normalise = norm_momentum, normalise
         # Layer 1 of every member side by side: (F, K*U); layer 2 block-diagonal as (K, U, O). Each member gets
         # nn.Linear's default (Kaiming-uniform) initialisation with its own draws.
         w1 = torch.empty(models * units, feature_dim)
@@ -58,36 +88,35 @@ class Disagreement(nn.Module):
         out = torch.baddbmm(self.b2, hidden, self.w2)  # (K, N, O)
         return out.unflatten(1, lead) if lead else out[:, 0]
 
-    def loss(self, post: RSSMState, is_first: torch.Tensor) -> torch.Tensor:
-        """Mean squared error of every member's z_{t+1} prediction on posterior sequences (B, T, ...).
-
-        The pair (t, t + 1) is skipped where ``is_first[:, t + 1]``: across an episode boundary nothing is
-        predictable. Gradients reach only the ensemble (the posterior is detached).
-        """
-        B, T = is_first.shape
-        check_shape(f"disagreement posterior deter (B, T = {B}, {T})", post.deter, (B, T, None))
-        features = post.features().detach()[:, :-1]  # (B, T-1, F)
-        target = post.stoch.detach()[:, 1:]  # (B, T-1, O)
-        keep = (~is_first[:, 1:]).to(features.dtype)  # (B, T-1)
-        error = (self(features) - target).square().mean(-1)  # (K, B, T-1)
+    def loss(self, features: torch.Tensor, target: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        """Mean squared error of every member's prediction, summed over members, on the kept (B, T') positions of
+        :func:`ensemble_targets`' features (B, T', F) and targets (B, T', O)."""
+        check_shape(f"disagreement target (B, T', O = {self.target_dim})", target, (*features.shape[:-1], self.target_dim))
+        keep = keep.to(features.dtype)
+        error = (self(features) - target).square().mean(-1)  # (K, B, T')
         return (error * keep).sum() / keep.sum().clamp(min=1.0)  # sum over members of each one's mean
 
-    @torch.no_grad()
-    def intrinsic_reward(self, features: torch.Tensor, update_norm: bool = False) -> torch.Tensor:
-        """Normalised disagreement (...,) of features (..., F): ensemble std, averaged over the target's
-        dimensions, divided by its running mean (updated with this batch's mean when ``update_norm``).
+    def intrinsic_reward(self, features: torch.Tensor, update_norm: bool = False, grad: bool = False) -> torch.Tensor:
+        """Disagreement (...,) of features (..., F): ensemble std, averaged over the target's dimensions, divided
+        by its running mean if ``normalise`` (the mean is updated with this batch's mean when ``update_norm``).
 
-        No gradient: with ``actor_grad='dynamics'`` the actor sees the bonus through the critic, which learns
-        the bonus-inclusive lambda-returns (differentiating the ensemble too would add its backward, about
-        5 GFLOP, to the cpu preset's ~37 GFLOP update; not measured).
+        ``grad=False``: no gradient; with ``actor_grad='dynamics'`` the actor then sees the bonus only through the
+        critic, which learns the bonus-inclusive lambda-returns. ``grad=True`` (``BehaviorConfig.intrinsic_grad``):
+        differentiable with respect to ``features``, so that the actor also climbs the spread through the imagined
+        dynamics, as it climbs eq. (4)'s reward (the running mean stays a constant).
         """
-        pred = self(features)  # (K, ..., O)
-        # The spread by hand: torch's std over the leading (member) dim was ~15x slower than these three passes.
-        raw = (pred - pred.mean(0)).square_().mean(0).sqrt_().mean(-1)  # (...,) population std, mean over O
+        with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
+            pred = self(features)  # (K, ..., O)
+            if torch.is_grad_enabled():
+                # out of place, and the variance kept off 0, where sqrt's gradient is infinite
+                raw = (pred - pred.mean(0)).square().mean(0).clamp_min(1e-12).sqrt().mean(-1)
+            else:
+                # The spread by hand: torch's std over the leading (member) dim was ~15x slower than these three passes.
+                raw = (pred - pred.mean(0)).square_().mean(0).sqrt_().mean(-1)  # (...,) population std, mean over O
         if update_norm:
-            batch_mean = raw.mean()
+            batch_mean = raw.detach().mean()
             if float(self.reward_mean) == 0.0:
                 self.reward_mean.copy_(batch_mean)
             else:
                 self.reward_mean.lerp_(batch_mean, 1.0 - self.norm_momentum)
-        return raw / self.reward_mean if float(self.reward_mean) > 0.0 else raw
+        return raw / self.reward_mean if self.normalise and float(self.reward_mean) > 0.0 else raw
