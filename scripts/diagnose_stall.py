@@ -135,7 +135,7 @@ def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndar
             loss.backward()
             opt.step()
         print(f"a fresh ensemble of {ens.models} x {ens.units} units, {steps} steps on {len(feats)} replay states: "
-              f"squared error per member {float(loss) / ens.models:.2e}")
+              f"squared error per member {float(loss.detach()) / ens.models:.2e}")
     else:
         print(f"the run's own ensemble ({ens.models} x {ens.units} units; kappa = intrinsic_scale = {cfg.intrinsic_scale:g})")
     with torch.no_grad():
