@@ -107,12 +107,9 @@ class Disagreement(nn.Module):
         """
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
             pred = self(features)  # (K, ..., O)
-            if torch.is_grad_enabled():
-                # out of place, and the variance kept off 0, where sqrt's gradient is infinite
-                raw = (pred - pred.mean(0)).square().mean(0).clamp_min(1e-12).sqrt().mean(-1)
-            else:
-                # The spread by hand: torch's std over the leading (member) dim was ~15x slower than these three passes.
-                raw = (pred - pred.mean(0)).square_().mean(0).sqrt_().mean(-1)  # (...,) population std, mean over O
+            # The spread by hand: torch's std over the leading (member) dim was ~15x slower than these passes. The
+            # variance is kept off 0, where sqrt's gradient is infinite (grad=True).
+            raw = (pred - pred.mean(0)).square().mean(0).clamp_min(1e-12).sqrt().mean(-1)  # (...,) population std
         if update_norm:
             batch_mean = raw.detach().mean()
             if float(self.reward_mean) == 0.0:
