@@ -79,6 +79,7 @@ from simreal.models.agent_base import resolve_device
 from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
 from simreal.models.cpu_memory import retain_freed_memory
+from simreal.models.cpu_steal import StealMeter
 from simreal.models.dreamer import DreamerAgent
 from simreal.models.nets import preprocess_images, small_output_conv2d
 from simreal.models.rssm import RSSMState, sample_straight_through
@@ -565,8 +566,14 @@ def main() -> None:
     print("-" * len(header))
     rows = []
     for preset in args.presets:
+        steal = StealMeter()
         rows += bench_preset(preset, args.repeats, rate if args.fixed_rate else 0.0, overrides=tuple(args.set),
                              compiled=args.compile, compile_mode=args.compile_mode, roofline=roofline)
+        steal_frac = steal.lap()
+        if steal_frac is not None:
+            print(f"  {preset}: CPU steal while it ran: {steal_frac:.1%} of the machine's CPU time went to other "
+                  f"guests of the host" + (" (above 2%: these seconds are not a quiet machine's)"
+                                           if steal_frac > 0.02 else ""))
     print("FLOPs: FlopCounterMode (matmul + conv, fwd + bwd) of our update; the straightforward version counts "
           + ", ".join(f"{r['naive_flops'] / r['flops']:.2f}x" for r in rows if r["part"] == "total update")
           + " of ours (it also differentiates through the imagined dynamics).")

@@ -934,6 +934,30 @@ def test_retain_freed_memory_stops_large_tensors_page_faulting_again():
     assert faults < 500, faults
 
 
+def test_cpu_steal_parses_proc_stat_and_laps_its_share(tmp_path):
+    """cpu_steal: steal over the sum of the first 8 counters (guest, already inside user, is not added), per lap;
+    a malformed first line is one error naming /proc/stat; no file (not Linux) gives None."""
+    from simreal.models.cpu_steal import StealMeter, parse_cpu_times, read_cpu_times
+
+    def stat(user, idle, steal, guest=7):
+        return f"cpu  {user} 0 5 {idle} 0 0 0 {steal} {guest} 0\ncpu0 1 2 3 4 5 6 7 8 9 10\nintr 1\n"
+
+    assert parse_cpu_times(stat(100, 880, 10)) == (10, 995)
+    path = tmp_path / "stat"
+    path.write_text(stat(100, 880, 10))
+    meter = StealMeter(path)
+    path.write_text(stat(100 + 150, 880 + 30, 10 + 20))  # 200 more ticks, 20 of them stolen
+    assert meter.lap() == pytest.approx(0.1)
+    assert meter.lap() == 0.0  # no ticks since the last lap
+    for bad in ("intr 1 2 3\n", "cpu 1 2 3\n", "cpu 1 2 x 4 5 6 7 8\n"):
+        with pytest.raises(ValueError, match="/proc/stat: expected a first line 'cpu user"):
+            parse_cpu_times(bad)
+    assert read_cpu_times(tmp_path / "absent") is None and StealMeter(tmp_path / "absent").lap() is None
+    if sys.platform.startswith("linux"):  # the real file parses, and its steal is part of its total
+        steal, total = read_cpu_times()
+        assert 0 <= steal <= total and total > 0
+
+
 # ----- torch.compile -------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name, precision", [("daydreaming", "float32"), ("dreamerv2", "float32"),

@@ -65,6 +65,9 @@ def test_smoke_preset_trains_end_to_end_and_resumes(agent, tmp_path, capsys):
     assert sum(r[k] for r in times for k in parts) <= summary["wall_s"]
     assert all(r["time/updates_s"] > 0 and r["time/rollout_s"] > 0 for r in times)
     assert times[0]["time/checkpoint_s"] == 0 and times[1]["time/checkpoint_s"] > 0
+    # ... and, on Linux, the host's CPU steal over each row's episode, a share of the machine's CPU time.
+    if Path("/proc/stat").exists():
+        assert all(0.0 <= r["time/steal_frac"] <= 1.0 for r in times)
     # Re-running with the same run dir resumes (and, with more episodes, continues), here with --device auto:
     # the CPU on this machine; on a GPU machine, a CPU run resumed on the GPU.
     capsys.readouterr()

@@ -54,3 +54,30 @@ def test_gpu_check_passes_on_the_cpu_and_refuses_a_missing_gpu(capsys, monkeypat
         with pytest.raises(SystemExit):
             gpu_check.main()
         assert "sees no CUDA GPU" in capsys.readouterr().err
+
+
+def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path):
+    """scripts/update_timing.py on a real smoke run: one row per block, steal a share, and the run directory is
+    byte-for-byte the same afterwards (the resume that cuts metrics.jsonl happens in a copy). A directory that is
+    not a run is one error naming it."""
+    import subprocess
+
+    from simreal.models.train import TrainArgs, run_train
+
+    run_dir = tmp_path / "run"
+    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
+                        progress=False, num_threads=1))
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    out = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
+                          "--blocks", "2", "--pause-s", "0", "--threads", "1"], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    rows = [line.split() for line in out[1:]]
+    assert out[0].split()[:2] == ["block", "s/update"] and [r[0] for r in rows] == ["0", "1"]
+    for _, seconds, cpu_per_wall, steal, faults in rows:
+        assert float(seconds) > 0 and float(cpu_per_wall) > 0
+        if sys.platform.startswith("linux"):
+            assert 0.0 <= float(steal.rstrip("%")) <= 100.0 and int(faults) >= 0
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(tmp_path)], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and f"{tmp_path}: expected a simreal train run directory" in bad.stderr

@@ -35,6 +35,7 @@ from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_c
                          load_checkpoint, save_checkpoint)
 from .config import AgentName, Config, PresetName, apply_overrides, get_preset
 from .cpu_memory import retain_freed_memory
+from .cpu_steal import StealMeter
 from .logger import MetricsLogger, make_progress, truncate_metrics
 from .nets import cpu_has_native_bf16
 from .replay import Replay
@@ -353,6 +354,7 @@ class Trainer:
                 self.save()
             # Episodes: one rollout, N updates, periodic evaluation and checkpoint.
             checkpoint_s = 0.0  # the previous episode's checkpoint write, logged with the next episode's times
+            steal = StealMeter()
             while self.counters["train_episodes"] < loop.train_episodes:
                 e = self.counters["train_episodes"]
                 progress.update(task, description=f"episode {e + 1}/{loop.train_episodes} "
@@ -376,10 +378,15 @@ class Trainer:
                 t_eval = time.perf_counter()
                 # Where this episode's wall clock went, in seconds: the exploring rollout (acting included), its
                 # updates (replay sampling included), the evaluation (0 where it had none), and the checkpoint
-                # written after the previous episode (logged here, before this episode's checkpoint keeps the row).
-                self.logger.log({"time/rollout_s": t_rollout - t_start, "time/updates_s": t_updates - t_rollout,
-                                 "time/eval_s": t_eval - t_updates, "time/checkpoint_s": checkpoint_s},
-                                self.counters["env_steps"], self.counters["updates"])
+                # written after the previous episode (logged here, before this episode's checkpoint keeps the row),
+                # and the share of the machine's CPU time the hypervisor gave to other guests since the last row
+                # (cpu_steal.py; absent off Linux): a slow episode on a busy host is not slow code.
+                times = {"time/rollout_s": t_rollout - t_start, "time/updates_s": t_updates - t_rollout,
+                         "time/eval_s": t_eval - t_updates, "time/checkpoint_s": checkpoint_s}
+                steal_frac = steal.lap()
+                if steal_frac is not None:
+                    times["time/steal_frac"] = steal_frac
+                self.logger.log(times, self.counters["env_steps"], self.counters["updates"])
                 checkpoint_s = 0.0
                 if (self.counters["train_episodes"] % loop.checkpoint_every_episodes == 0
                         or self.counters["train_episodes"] == loop.train_episodes):

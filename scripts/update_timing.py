@@ -1,0 +1,80 @@
+"""Time the training loop's update on a run's own state, next to what the machine did meanwhile.
+
+    python3 scripts/update_timing.py RUN_DIR [--updates 5] [--blocks 6] [--pause-s 5] [--threads 2]
+
+RUN_DIR is a ``simreal train`` run directory. It is copied to a temporary directory (resuming cuts a run's
+metrics back to its checkpoint, so the run itself is never opened for writing), resumed there exactly as
+``simreal train`` resumes (weights, Adam state, replay, generators), and its loop's update (replay sampling
+included) is timed in blocks of ``--updates`` with ``--pause-s`` seconds between them. Each block's row gives
+seconds per update, the process's CPU time over wall time (2.0 = both threads busy all along), the host's CPU
+steal over the block (``models/cpu_steal.py``) and the process's major page faults. A slow block with high steal
+is the host's neighbours; one with major faults is pages read back from disk; one with neither is the code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shutil
+import sys
+import tempfile
+import time
+
+import gymnasium as gym
+import torch
+
+import simreal.sim  # noqa: F401  (registers the envs)
+from simreal.models.config import Config
+from simreal.models.cpu_steal import StealMeter
+from simreal.models.train import Trainer
+
+
+def major_faults() -> int | None:
+    """This process's major page faults so far (Linux's /proc/self/stat field 12); None elsewhere."""
+    try:
+        return int(pathlib.Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[9])
+    except FileNotFoundError:
+        return None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=pathlib.Path)
+    ap.add_argument("--updates", type=int, default=5, help="updates per block")
+    ap.add_argument("--blocks", type=int, default=6)
+    ap.add_argument("--pause-s", type=float, default=5.0, help="seconds between blocks")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    saved = json.loads((args.run_dir / "config.json").read_text()) if (args.run_dir / "config.json").exists() else None
+    if saved is None or "config" not in saved or "args" not in saved:
+        ap.error(f"{args.run_dir}: expected a simreal train run directory (its config.json with 'config' and 'args')")
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = pathlib.Path(tmp) / "run"
+        shutil.copytree(args.run_dir, run_dir, ignore=shutil.ignore_patterns("tb"))
+        env_id, env_kwargs = saved["args"]["env"], saved["args"].get("env_kwargs") or {}
+        trainer = Trainer(Config.from_dict(saved["config"]), saved["args"]["agent"],
+                          lambda: gym.make(env_id, **env_kwargs), lambda: gym.make(env_id, **env_kwargs), run_dir,
+                          seed=int(saved["args"]["seed"]), progress=False, print_fn=lambda s: print(s, file=sys.stderr))
+        if trainer.resumed_from is None:
+            ap.error(f"{args.run_dir}: has no checkpoint to resume")
+        trainer._update()  # the first update allocates and creates oneDNN primitives: not timed
+        print(f"{'block':>5} {'s/update':>9} {'cpu/wall':>9} {'steal':>7} {'major faults':>13}")
+        for block in range(args.blocks):
+            if block:
+                time.sleep(args.pause_s)
+            steal, faults0 = StealMeter(), major_faults()
+            t_wall, t_cpu = time.perf_counter(), time.process_time()
+            for _ in range(args.updates):
+                trainer._update()
+            wall = time.perf_counter() - t_wall
+            cpu, steal_frac, faults1 = time.process_time() - t_cpu, steal.lap(), major_faults()
+            print(f"{block:>5} {wall / args.updates:>9.3f} {cpu / wall:>9.2f} "
+                  f"{'n/a' if steal_frac is None else f'{steal_frac:.1%}':>7} "
+                  f"{'n/a' if faults0 is None else faults1 - faults0:>13}", flush=True)
+        trainer.close()
+
+
+if __name__ == "__main__":
+    main()
