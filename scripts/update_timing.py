@@ -1,6 +1,6 @@
 """Time the training loop's update on a run's own state, next to what the machine did meanwhile.
 
-    python3 scripts/update_timing.py RUN_DIR [--updates 5] [--blocks 6] [--pause-s 5] [--threads 2]
+    python3 scripts/update_timing.py RUN_DIR [--updates 5] [--blocks 6] [--pause-s 5] [--threads 2] [--same-batch]
 
 RUN_DIR is a ``simreal train`` run directory. It is copied to a temporary directory (resuming cuts a run's
 metrics back to its checkpoint, so the run itself is never opened for writing), resumed there exactly as
@@ -9,6 +9,7 @@ included) is timed in blocks of ``--updates`` with ``--pause-s`` seconds between
 seconds per update, the process's CPU time over wall time (2.0 = both threads busy all along), the host's CPU
 steal over the block (``models/cpu_steal.py``) and the process's major page faults. A slow block with high steal
 is the host's neighbours; one with major faults is pages read back from disk; one with neither is the code.
+``--same-batch`` feeds every update one replay batch (drawn once): if blocks still differ, the data is not why.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def main() -> None:
     ap.add_argument("--blocks", type=int, default=6)
     ap.add_argument("--pause-s", type=float, default=5.0, help="seconds between blocks")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--same-batch", action="store_true", help="every update gets one batch, sampled once")
     args = ap.parse_args()
     saved = json.loads((args.run_dir / "config.json").read_text()) if (args.run_dir / "config.json").exists() else None
     if saved is None or "config" not in saved or "args" not in saved:
@@ -59,6 +61,9 @@ def main() -> None:
                           seed=int(saved["args"]["seed"]), progress=False, print_fn=lambda s: print(s, file=sys.stderr))
         if trainer.resumed_from is None:
             ap.error(f"{args.run_dir}: has no checkpoint to resume")
+        if args.same_batch:
+            batch = trainer._sample_batch()
+            trainer._sample_batch = lambda: batch
         trainer._update()  # the first update allocates and creates oneDNN primitives: not timed
         print(f"{'block':>5} {'s/update':>9} {'cpu/wall':>9} {'steal':>7} {'major faults':>13}")
         for block in range(args.blocks):
