@@ -48,6 +48,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--same-batch", action="store_true", help="every update gets one batch, sampled once")
     args = ap.parse_args()
+    for name in ("updates", "blocks", "threads"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name}: expected at least 1, got {getattr(args, name)}")
+    if args.pause_s < 0:
+        ap.error(f"--pause-s: expected seconds >= 0, got {args.pause_s}")
     saved = json.loads((args.run_dir / "config.json").read_text()) if (args.run_dir / "config.json").exists() else None
     if saved is None or "config" not in saved or "args" not in saved:
         ap.error(f"{args.run_dir}: expected a simreal train run directory (its config.json with 'config' and 'args')")

@@ -77,7 +77,13 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path):
         assert float(seconds) > 0 and float(cpu_per_wall) > 0
         if sys.platform.startswith("linux"):
             assert 0.0 <= float(steal.rstrip("%")) <= 100.0 and int(faults) >= 0
+    same = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
+                           "--blocks", "1", "--threads", "1", "--same-batch"], capture_output=True, text=True,
+                          check=True).stdout.splitlines()
+    assert [line.split()[0] for line in same[1:]] == ["0"]
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
-    bad = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(tmp_path)], capture_output=True,
-                         text=True)
-    assert bad.returncode == 2 and f"{tmp_path}: expected a simreal train run directory" in bad.stderr
+    for argv, message in (([str(tmp_path)], f"{tmp_path}: expected a simreal train run directory"),
+                          ([str(run_dir), "--updates", "0"], "--updates: expected at least 1, got 0"),
+                          ([str(run_dir), "--pause-s", "-1"], "--pause-s: expected seconds >= 0, got -1.0")):
+        bad = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), *argv], capture_output=True, text=True)
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
