@@ -261,12 +261,14 @@ class CartesianController:
         """Shrink ``dq`` until the exact FK of ``q + dq * dt`` is no further outside the box than ``p``.
 
         The QP's box constraint is linearised; on large steps the second-order term
-        can carry the EE a few millimetres past it, which this check removes.
+        can carry the EE a few millimetres past it, which this check removes. The slack
+        is absolute (1 um outside the box in all), not per step: a per-step slack let an
+        EE held on a face creep out by 1 um a step (58 um after 200 steps).
         """
         def violation(x: np.ndarray) -> float:
             return float(np.sum(np.maximum(self.box_lo_m - x, 0.0) + np.maximum(x - self.box_hi_m, 0.0)))
 
-        allowed = violation(p) + 1e-6
+        allowed = max(violation(p), 1e-6)
         scale = 1.0
         for _ in range(12):
             if violation(self.kin.ee_pos(q + scale * dq * self.ctrl_dt_s)) <= allowed:

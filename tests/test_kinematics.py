@@ -45,7 +45,7 @@ def test_fk_and_jacobian_agree_with_separate_calls() -> None:
 
 # --- IK, workspace bounds and the casadi QP controller -------------------------------------
 
-from hypothesis import given, settings  # noqa: E402
+from hypothesis import example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from simreal import scene  # noqa: E402
@@ -94,6 +94,27 @@ def test_home_configuration_is_gripper_down():
     assert panda_kinematics().oMee(scene.Q_HOME).rotation[:, 2] @ DOWN > 0.999
 
 
+def test_controller_holding_the_ee_on_a_face_does_not_creep_out_of_the_box():
+    """An EE started on the box's floor (IK leaves it a few um outside) and driven along it for 200 steps stays
+    no further outside than it started: the backtracking's slack is absolute, not added at every step (it was,
+    and the EE crept out 1 um a step, 58 um after 200)."""
+    kin = panda_kinematics()
+    lo, hi = TASKS["reach"].safety_box_m()
+    ctrl = CartesianController(kin, lo, hi)
+
+    def outside_m(q):
+        p = kin.ee_pos(q)
+        return float(np.sum(np.maximum(lo - p, 0.0) + np.maximum(p - hi, 0.0)))
+
+    q = kin.ik(lo + np.array([0.3125, 0.3125, 0.0]) * (hi - lo))
+    start_outside = outside_m(q)
+    worst = 0.0
+    for _ in range(200):
+        q, _ = ctrl.joint_targets(q, np.array([0.2890625, 0.25, 0.0]))
+        worst = max(worst, outside_m(q))
+    assert worst <= max(start_outside, 1e-6) + 1e-9, (worst, start_outside)
+
+
 def test_controller_tracks_velocity_kinematically():
     """Integrating the QP's joint velocities moves the EE at the commanded velocity, gripper down."""
     kin = panda_kinematics()
@@ -113,6 +134,7 @@ def test_controller_tracks_velocity_kinematically():
     v=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
     start=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3),
 )
+@example(v=[0.2890625, 0.25, 0.0], start=[0.3125, 0.3125, 0.0])  # on the floor face: crept out 1 um a step
 def test_controller_respects_joint_and_box_limits(v, start):
     """Whatever is commanded (up to 20x the action scale), joint targets stay in their limits and the
     exact FK of every joint target stays in the safety box."""
