@@ -139,11 +139,13 @@ def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndar
     else:
         print(f"the run's own ensemble ({ens.models} x {ens.units} units; kappa = intrinsic_scale = {cfg.intrinsic_scale:g})")
     with torch.no_grad():
-        pred = ens(torch.as_tensor(states["state"]))[..., 0]  # (K, N)
+        x = torch.as_tensor(states["state"])
+        mean = ens(x)[..., 0].mean(0)  # (N,)
+        spread = ens.intrinsic_reward(x)  # (N,): what reward + kappa * spread adds (reward units: not normalised)
     print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
                                        "reward head": (states["reward_hat"], ".3f"),
-                                       "ensemble mean": (pred.mean(0).numpy(), ".3f"),
-                                       "ensemble std": (pred.std(0, unbiased=False).numpy(), ".4f")})
+                                       "ensemble mean": (mean.numpy(), ".3f"),
+                                       "ensemble std": (spread.numpy(), ".4f")})
 
 
 @torch.no_grad()

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import resource
 import shutil
 import sys
 import tempfile
@@ -29,14 +30,6 @@ import simreal.sim  # noqa: F401  (registers the envs)
 from simreal.models.config import Config
 from simreal.models.cpu_steal import StealMeter
 from simreal.models.train import Trainer
-
-
-def major_faults() -> int | None:
-    """This process's major page faults so far (Linux's /proc/self/stat field 12); None elsewhere."""
-    try:
-        return int(pathlib.Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[9])
-    except FileNotFoundError:
-        return None
 
 
 def main() -> None:
@@ -74,15 +67,16 @@ def main() -> None:
         for block in range(args.blocks):
             if block:
                 time.sleep(args.pause_s)
-            steal, faults0 = StealMeter(), major_faults()
+            steal, faults0 = StealMeter(), resource.getrusage(resource.RUSAGE_SELF).ru_majflt
             t_wall, t_cpu = time.perf_counter(), time.process_time()
             for _ in range(args.updates):
                 trainer._update()
             wall = time.perf_counter() - t_wall
-            cpu, steal_frac, faults1 = time.process_time() - t_cpu, steal.lap(), major_faults()
+            cpu, steal_frac = time.process_time() - t_cpu, steal.lap()
+            faults = resource.getrusage(resource.RUSAGE_SELF).ru_majflt - faults0
             print(f"{block:>5} {wall / args.updates:>9.3f} {cpu / wall:>9.2f} "
                   f"{'n/a' if steal_frac is None else f'{steal_frac:.1%}':>7} "
-                  f"{'n/a' if faults0 is None else faults1 - faults0:>13}", flush=True)
+                  f"{faults:>13}", flush=True)
         trainer.close()
 
 

@@ -74,9 +74,9 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path):
     rows = [line.split() for line in out[1:]]
     assert out[0].split()[:2] == ["block", "s/update"] and [r[0] for r in rows] == ["0", "1"]
     for _, seconds, cpu_per_wall, steal, faults in rows:
-        assert float(seconds) > 0 and float(cpu_per_wall) > 0
+        assert float(seconds) > 0 and float(cpu_per_wall) > 0 and int(faults) >= 0
         if sys.platform.startswith("linux"):
-            assert 0.0 <= float(steal.rstrip("%")) <= 100.0 and int(faults) >= 0
+            assert 0.0 <= float(steal.rstrip("%")) <= 100.0
     same = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
                            "--blocks", "1", "--threads", "1", "--same-batch"], capture_output=True, text=True,
                           check=True).stdout.splitlines()
