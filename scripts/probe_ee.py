@@ -56,10 +56,11 @@ def ridge_predict(model, x: np.ndarray) -> np.ndarray:
 def episode_features(agent, ep: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Embedding (T, E), model state (T, F), predicted reward (T,) and the actor's mean action (T, A)."""
     wm = agent.world_model
-    images = torch.as_tensor(ep[C.KEY_IMAGE])
+    # torch.tensor copies: the reader's arrays are read-only, and torch.as_tensor would share them (with a warning).
+    images = torch.tensor(ep[C.KEY_IMAGE])
     embed = wm.embed(images)  # (T, E)
-    action = torch.as_tensor(ep[C.KEY_ACTION], dtype=torch.float32)[None]  # frame t holds a_{t-1}
-    is_first = torch.as_tensor(ep[C.KEY_IS_FIRST], dtype=torch.bool)[None]
+    action = torch.tensor(ep[C.KEY_ACTION], dtype=torch.float32)[None]  # frame t holds a_{t-1}
+    is_first = torch.tensor(ep[C.KEY_IS_FIRST], dtype=torch.bool)[None]
     post, _, _ = wm.rssm.observe(embed[None], action, is_first)
     feats = post.features()[0]
     reward, _ = wm.heads(feats)
