@@ -87,3 +87,51 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path):
                           ([str(run_dir), "--pause-s", "-1"], "--pause-s: expected seconds >= 0, got -1.0")):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), *argv], capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+
+
+def test_ridge_probe_recovers_a_linear_map():
+    """scripts/probe_ee.py's ridge fit (standardised features, ridge penalty) reproduces an exact linear map
+    y = x W + b on held-out x when the penalty is negligible, and shrinks towards the training mean when it is huge."""
+    import numpy as np
+
+    probe = load_script("probe_ee")
+    rng = np.random.default_rng(0)
+    w, b = rng.normal(size=(6, 3)), rng.normal(size=3)
+    x_train, x_test = rng.normal(size=(200, 6)) * 3.0 + 1.0, rng.normal(size=(50, 6)) * 3.0 + 1.0
+    exact = probe.ridge_fit(x_train, x_train @ w + b, alpha=1e-9)
+    np.testing.assert_allclose(probe.ridge_predict(exact, x_test), x_test @ w + b, atol=1e-6)
+    shrunk = probe.ridge_fit(x_train, x_train @ w + b, alpha=1e12)
+    np.testing.assert_allclose(probe.ridge_predict(shrunk, x_test), np.broadcast_to((x_train @ w + b).mean(0), (50, 3)),
+                               atol=1e-6)
+
+
+def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path):
+    """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
+    episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
+    recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables."""
+    import subprocess
+
+    import numpy as np
+
+    from simreal import constants as C
+    from simreal.data import EpisodeDataset
+    from simreal.data.collect import CollectArgs, run_collect
+    from simreal.models.train import TrainArgs, run_train
+
+    run_dir, expert = tmp_path / "run", tmp_path / "expert"
+    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
+                        progress=False, num_threads=1))
+    run_collect(CollectArgs(env="simreal/Reach-sim-v0", out=expert, episodes=4, seed=500, max_episode_steps=20,
+                            progress=False))
+    out = subprocess.run([sys.executable, str(SCRIPTS / "probe_ee.py"), str(run_dir), str(expert),
+                          "--dynamics-steps", "0"], capture_output=True, text=True, check=True)
+    assert "not writable" not in out.stderr  # the reader's read-only arrays are copied, not shared
+    ee = [np.asarray(ep[C.KEY_EE_POS_TRUE])[1:] for ep in EpisodeDataset.open(expert).iter_episodes(keys=[C.KEY_EE_POS_TRUE])]
+    train, test = np.concatenate(ee[0::2]), np.concatenate(ee[1::2])
+    expected_mm = 1e3 * np.sqrt(((test - train.mean(0)) ** 2).sum(1).mean())
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| training mean |"))
+    assert float(row.strip("| ").split("|")[-1]) == pytest.approx(expected_mm, abs=0.06)
+    assert any(line.startswith("| state (") for line in out.stdout.splitlines())
+    diag = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
+                           "--threads", "1"], capture_output=True, text=True, check=True).stdout
+    assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
