@@ -56,17 +56,25 @@ def test_gpu_check_passes_on_the_cpu_and_refuses_a_missing_gpu(capsys, monkeypat
         assert "sees no CUDA GPU" in capsys.readouterr().err
 
 
-def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path):
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> pathlib.Path:
+    """One real smoke run of the daydreaming agent on Reach-sim, shared by the script tests (none of which may
+    write to it: update_timing's test checks that byte for byte)."""
+    from simreal.models.train import TrainArgs, run_train
+
+    run_dir = tmp_path_factory.mktemp("scripts") / "run"
+    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
+                        progress=False, num_threads=1))
+    return run_dir
+
+
+def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path, smoke_run):
     """scripts/update_timing.py on a real smoke run: one row per block, steal a share, and the run directory is
     byte-for-byte the same afterwards (the resume that cuts metrics.jsonl happens in a copy). A directory that is
     not a run is one error naming it."""
     import subprocess
 
-    from simreal.models.train import TrainArgs, run_train
-
-    run_dir = tmp_path / "run"
-    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
-                        progress=False, num_threads=1))
+    run_dir = smoke_run
     before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
     out = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
                           "--blocks", "2", "--pause-s", "0", "--threads", "1"], capture_output=True, text=True,
@@ -105,10 +113,11 @@ def test_ridge_probe_recovers_a_linear_map():
                                atol=1e-6)
 
 
-def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path):
+def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
-    recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables."""
+    recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables; neither
+    writes to the run."""
     import subprocess
 
     import numpy as np
@@ -116,11 +125,9 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path):
     from simreal import constants as C
     from simreal.data import EpisodeDataset
     from simreal.data.collect import CollectArgs, run_collect
-    from simreal.models.train import TrainArgs, run_train
 
-    run_dir, expert = tmp_path / "run", tmp_path / "expert"
-    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
-                        progress=False, num_threads=1))
+    run_dir, expert = smoke_run, tmp_path / "expert"
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
     run_collect(CollectArgs(env="simreal/Reach-sim-v0", out=expert, episodes=4, seed=500, max_episode_steps=20,
                             progress=False))
     out = subprocess.run([sys.executable, str(SCRIPTS / "probe_ee.py"), str(run_dir), str(expert),
@@ -135,3 +142,4 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path):
     diag = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
                            "--threads", "1"], capture_output=True, text=True, check=True).stdout
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
