@@ -2,6 +2,7 @@
 whether its dynamics use the action, and how hard imagination pushes its exploration noise down.
 
     python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6] [--reward-ensemble]
+        [--ensemble-priors 0 1 3]
 
 RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it); the datasets
 must record the true EE and goal positions (``simreal collect`` or ``simreal evaluate --record``), e.g. random
@@ -26,6 +27,9 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    the region its replay lacks?
 6. ``--reward-ensemble``: the mean and spread of an ensemble of reward heads (``disagreement_target='reward'``)
    by distance band: the run's own, or one fit to its replay. Is the spread largest where the head is wrong?
+7. ``--ensemble-priors BETA [BETA ...]``: the same for fresh ensembles with randomised prior functions (each member
+   adds beta times a fixed random network; beta = 0 is the plain ensemble), fit to the replay: does a prior keep
+   the spread up at a goal the replay has not reached, where a plain ensemble's members extrapolate alike?
 """
 
 from __future__ import annotations
@@ -107,6 +111,58 @@ def value_by_distance(states: dict[str, np.ndarray]) -> None:
                                        "critic value": (states["value"], ".1f")})
 
 
+class PriorEnsemble(Disagreement):
+    """An ensemble with randomised prior functions (Osband, Aslanides & Cassirer 2018, "Randomized Prior Functions
+    for Deep Reinforcement Learning"): member k predicts g_k(s) + beta * p_k(s), where p_k is a fixed, untrained
+    member of a second ensemble. Only g_k learns; where the data is, g_k cancels beta * p_k's differences, and
+    where it is not, the priors' differences remain. beta = 0 is the plain ensemble of models/explore.py."""
+
+    def __init__(self, feature_dim: int, models: int, units: int, beta: float):
+        super().__init__(feature_dim, 1, models, units, normalise=False)
+        self.beta = beta
+        self.prior = Disagreement(feature_dim, 1, models, units, normalise=False).requires_grad_(False)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return super().forward(features) + self.beta * self.prior(features)
+
+
+def replay_reward_states(agent, replay: Replay, batch: int, seq_len: int, batches: int,
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior states (N, F) and rewards (N, 1) of ``batches`` replay batches (each episode's first frame left out)."""
+    feats, targets = [], []
+    with torch.no_grad():
+        for _ in range(batches):
+            data = to_torch_batch(replay.sample_sequences(batch, seq_len))
+            _, post, _ = agent.world_model.loss(data)
+            f, r, keep = ensemble_targets(post, data["reward"], data["is_first"], "reward")
+            feats.append(f[keep])
+            targets.append(r[keep])
+    return torch.cat(feats), torch.cat(targets)
+
+
+def fit_ensemble(ens: Disagreement, feats: torch.Tensor, targets: torch.Tensor, lr: float, steps: int) -> float:
+    """``steps`` Adam steps on minibatches of 1024 (state, reward) pairs; returns the last squared error per member."""
+    opt = torch.optim.Adam([p for p in ens.parameters() if p.requires_grad], lr=lr)
+    for _ in range(steps):
+        idx = torch.randint(len(feats), (1024,))
+        loss = ens.loss(feats[idx], targets[idx], torch.ones(len(idx), dtype=torch.bool))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return float(loss.detach()) / ens.models
+
+
+def print_ensemble_by_distance(ens: Disagreement, states: dict[str, np.ndarray]) -> None:
+    with torch.no_grad():
+        x = torch.as_tensor(states["state"])
+        mean = ens(x)[..., 0].mean(0)  # (N,)
+        spread = ens.intrinsic_reward(x)  # (N,): what reward + kappa * spread adds (reward units: not normalised)
+    print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
+                                       "reward head": (states["reward_hat"], ".3f"),
+                                       "ensemble mean": (mean.numpy(), ".3f"),
+                                       "ensemble std": (spread.numpy(), ".4f")})
+
+
 def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndarray], batch: int, seq_len: int,
                                 batches: int = 120, steps: int = 4000) -> None:
     """The spread of an ensemble of reward heads (models/explore.py, disagreement_target='reward') by distance
@@ -117,35 +173,30 @@ def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndar
     ens = agent.explorer if cfg.intrinsic_scale > 0 and cfg.disagreement_target == "reward" else None
     if ens is None:
         torch.manual_seed(0)
-        feats, targets = [], []
-        with torch.no_grad():
-            for _ in range(batches):
-                data = to_torch_batch(replay.sample_sequences(batch, seq_len))
-                _, post, _ = agent.world_model.loss(data)
-                f, r, keep = ensemble_targets(post, data["reward"], data["is_first"], "reward")
-                feats.append(f[keep])
-                targets.append(r[keep])
-        feats, targets = torch.cat(feats), torch.cat(targets)
+        feats, targets = replay_reward_states(agent, replay, batch, seq_len, batches)
         ens = Disagreement(feats.shape[-1], 1, cfg.disagreement_models, cfg.disagreement_units, normalise=False)
-        opt = torch.optim.Adam(ens.parameters(), lr=cfg.disagreement_lr)
-        for _ in range(steps):
-            idx = torch.randint(len(feats), (1024,))
-            loss = ens.loss(feats[idx], targets[idx], torch.ones(len(idx), dtype=torch.bool))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+        error = fit_ensemble(ens, feats, targets, cfg.disagreement_lr, steps)
         print(f"a fresh ensemble of {ens.models} x {ens.units} units, {steps} steps on {len(feats)} replay states: "
-              f"squared error per member {float(loss.detach()) / ens.models:.2e}")
+              f"squared error per member {error:.2e}")
     else:
         print(f"the run's own ensemble ({ens.models} x {ens.units} units; kappa = intrinsic_scale = {cfg.intrinsic_scale:g})")
-    with torch.no_grad():
-        x = torch.as_tensor(states["state"])
-        mean = ens(x)[..., 0].mean(0)  # (N,)
-        spread = ens.intrinsic_reward(x)  # (N,): what reward + kappa * spread adds (reward units: not normalised)
-    print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
-                                       "reward head": (states["reward_hat"], ".3f"),
-                                       "ensemble mean": (mean.numpy(), ".3f"),
-                                       "ensemble std": (spread.numpy(), ".4f")})
+    print_ensemble_by_distance(ens, states)
+
+
+def prior_ensembles_by_distance(agent, replay: Replay, states: dict[str, np.ndarray], batch: int, seq_len: int,
+                                betas: list[float], batches: int = 120, steps: int = 4000) -> None:
+    """For each beta, a fresh :class:`PriorEnsemble` (the run's BehaviorConfig sizes) fit to the same replay states
+    as section 6's fresh ensemble: does a prior keep the spread up at the goal the replay has not reached?"""
+    cfg = agent.ac_cfg
+    torch.manual_seed(0)
+    feats, targets = replay_reward_states(agent, replay, batch, seq_len, batches)
+    for beta in betas:
+        torch.manual_seed(1)  # the same members' initial draws for every beta
+        ens = PriorEnsemble(feats.shape[-1], cfg.disagreement_models, cfg.disagreement_units, beta)
+        error = fit_ensemble(ens, feats, targets, cfg.disagreement_lr, steps)
+        print(f"\nbeta = {beta:g}: {ens.models} x {ens.units} units, {steps} steps on {len(feats)} replay states, "
+              f"squared error per member {error:.2e}")
+        print_ensemble_by_distance(ens, states)
 
 
 @torch.no_grad()
@@ -161,9 +212,10 @@ def action_conditioning(agent, datasets: list[str], max_episodes: int = 40) -> N
         for i, ep in enumerate(EpisodeDataset.open(path).iter_episodes(keys=keys)):
             if i >= max_episodes or len(ep[C.KEY_ACTION]) < 2:
                 continue
-            embed = wm.embed(torch.as_tensor(np.asarray(ep[C.KEY_IMAGE])))[None]
-            action = torch.as_tensor(np.asarray(ep[C.KEY_ACTION], np.float32))[None]
-            first = torch.as_tensor(np.asarray(ep[C.KEY_IS_FIRST], bool))[None]
+            # torch.tensor copies: the reader's arrays are read-only (torch.as_tensor would share them, with a warning)
+            embed = wm.embed(torch.tensor(np.asarray(ep[C.KEY_IMAGE])))[None]
+            action = torch.tensor(np.asarray(ep[C.KEY_ACTION], np.float32))[None]
+            first = torch.tensor(np.asarray(ep[C.KEY_IS_FIRST], bool))[None]
             for name, f in variants.items():
                 torch.manual_seed(0)
                 _, post_logits, prior_logits = wm.rssm.observe(embed, f(action), first)
@@ -260,6 +312,8 @@ def main() -> None:
     ap.add_argument("datasets", nargs="+")
     ap.add_argument("--noise-sigmas", type=float, nargs="*", default=[])
     ap.add_argument("--reward-ensemble", action="store_true", help="section 6 (trains a fresh ensemble if the run has none)")
+    ap.add_argument("--ensemble-priors", type=float, nargs="*", default=[], metavar="BETA",
+                    help="section 7: fresh reward ensembles with randomised prior functions of these weights")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -284,6 +338,10 @@ def main() -> None:
     if args.reward_ensemble:
         print("\n## 6. an ensemble of reward heads by EE-goal distance (posterior states of the datasets)")
         reward_ensemble_by_distance(agent, replay, states, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"])
+    if args.ensemble_priors:
+        print("\n## 7. reward ensembles with randomised prior functions, fit to the replay (posterior states of the datasets)")
+        prior_ensembles_by_distance(agent, replay, states, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"],
+                                    args.ensemble_priors)
 
 
 if __name__ == "__main__":

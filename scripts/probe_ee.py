@@ -144,9 +144,12 @@ def main() -> None:
         far = np.abs(to_goal[:, k]) > 0.01
         if far.any():
             agree = np.mean(np.sign(every["actor"][far, k]) == np.sign(to_goal[far, k]))
+            side_means = []
+            for side in (to_goal[:, k] > 0, to_goal[:, k] < 0):
+                chosen = every["actor"][far & side, k]
+                side_means.append(f"{chosen.mean():+.2f}" if chosen.size else "n/a (no frame)")
             print(f"  {axis}: sign agrees on {agree:.1%} of {int(far.sum())} frames; "
-                  f"mean action where goal is +{axis}: {every['actor'][far & (to_goal[:, k] > 0), k].mean():+.2f}, "
-                  f"where -{axis}: {every['actor'][far & (to_goal[:, k] < 0), k].mean():+.2f}")
+                  f"mean action where goal is +{axis}: {side_means[0]}, where -{axis}: {side_means[1]}")
     if args.dynamics_steps > 0:
         test = data["test"]
         print_rollout_check(agent, probes["state"], held_out)

@@ -113,6 +113,40 @@ def test_ridge_probe_recovers_a_linear_map():
                                atol=1e-6)
 
 
+def test_prior_ensemble_trains_only_its_own_part_and_fits_the_data():
+    """scripts/diagnose_stall.py's ensemble with randomised prior functions: beta = 0 is models/explore.py's plain
+    ensemble (the same draws give the same predictions); each member predicts g_k + beta * p_k; fitting changes
+    g_k only (the priors' weights are the same afterwards and not trainable), and it fits: on its training inputs
+    the members agree on the target, where before the fit they spread."""
+    import torch
+
+    from simreal.models.explore import Disagreement
+
+    diag = load_script("diagnose_stall")
+    x = torch.randn(64, 8, generator=torch.Generator().manual_seed(0))
+    torch.manual_seed(1)
+    plain = Disagreement(8, 1, 4, 16, normalise=False)
+    torch.manual_seed(1)
+    zero = diag.PriorEnsemble(8, 4, 16, beta=0.0)
+    assert torch.equal(plain(x), zero(x))
+    torch.manual_seed(2)
+    ens = diag.PriorEnsemble(8, 4, 16, beta=3.0)
+    torch.testing.assert_close(ens(x), Disagreement.forward(ens, x) + 3.0 * ens.prior(x))
+    prior_before = {k: v.clone() for k, v in ens.prior.state_dict().items()}
+    feats = torch.randn(512, 8, generator=torch.Generator().manual_seed(3))
+    target = torch.full((512, 1), 0.7)
+    with torch.no_grad():
+        spread_before = float(ens.intrinsic_reward(feats).mean())
+    error = diag.fit_ensemble(ens, feats, target, lr=3e-3, steps=400)
+    assert all(not p.requires_grad for p in ens.prior.parameters())
+    assert all(torch.equal(v, ens.prior.state_dict()[k]) for k, v in prior_before.items())
+    with torch.no_grad():
+        spread_after = float(ens.intrinsic_reward(feats).mean())
+        mean_after = ens(feats).mean(0)
+    assert error < 1e-2 and spread_after < 0.2 * spread_before, (error, spread_before, spread_after)
+    assert float((mean_after - target).abs().mean()) < 0.05
+
+
 def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
@@ -133,13 +167,17 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     out = subprocess.run([sys.executable, str(SCRIPTS / "probe_ee.py"), str(run_dir), str(expert),
                           "--dynamics-steps", "0"], capture_output=True, text=True, check=True)
     assert "not writable" not in out.stderr  # the reader's read-only arrays are copied, not shared
+    assert "Mean of empty slice" not in out.stderr  # an axis side with no frame prints n/a, not numpy's warning
     ee = [np.asarray(ep[C.KEY_EE_POS_TRUE])[1:] for ep in EpisodeDataset.open(expert).iter_episodes(keys=[C.KEY_EE_POS_TRUE])]
     train, test = np.concatenate(ee[0::2]), np.concatenate(ee[1::2])
     expected_mm = 1e3 * np.sqrt(((test - train.mean(0)) ** 2).sum(1).mean())
     row = next(line for line in out.stdout.splitlines() if line.startswith("| training mean |"))
     assert float(row.strip("| ").split("|")[-1]) == pytest.approx(expected_mm, abs=0.06)
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
-    diag = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
-                           "--threads", "1"], capture_output=True, text=True, check=True).stdout
+    diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
+                               "--threads", "1", "--ensemble-priors", "1"], capture_output=True, text=True, check=True)
+    assert "not writable" not in diag_run.stderr
+    diag = diag_run.stdout
+    assert "## 7. reward ensembles with randomised prior functions" in diag and "\nbeta = 1: 4 x 64 units" in diag
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
