@@ -150,8 +150,9 @@ def test_prior_ensemble_trains_only_its_own_part_and_fits_the_data():
 def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
-    recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables; neither
-    writes to the run."""
+    recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables and,
+    with --ensemble-priors, section 7; neither warns about read-only arrays or empty means, and neither writes to
+    the run."""
     import subprocess
 
     import numpy as np
