@@ -137,6 +137,8 @@ def test_prior_ensemble_trains_only_its_own_part_and_fits_the_data():
     target = torch.full((512, 1), 0.7)
     with torch.no_grad():
         spread_before = float(ens.intrinsic_reward(feats).mean())
+        error_before = float((ens(feats).mean(0) - target).abs().mean())
+    assert error_before > 0.2  # so the fitted bound below says something
     error = diag.fit_ensemble(ens, feats, target, lr=3e-3, steps=400)
     assert all(not p.requires_grad for p in ens.prior.parameters())
     assert all(torch.equal(v, ens.prior.state_dict()[k]) for k, v in prior_before.items())
