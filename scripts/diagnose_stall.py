@@ -35,6 +35,7 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 
@@ -312,10 +313,15 @@ def main() -> None:
     ap.add_argument("datasets", nargs="+")
     ap.add_argument("--noise-sigmas", type=float, nargs="*", default=[])
     ap.add_argument("--reward-ensemble", action="store_true", help="section 6 (trains a fresh ensemble if the run has none)")
-    ap.add_argument("--ensemble-priors", type=float, nargs="*", default=[], metavar="BETA",
+    ap.add_argument("--ensemble-priors", type=float, nargs="+", default=[], metavar="BETA",
                     help="section 7: fresh reward ensembles with randomised prior functions of these weights")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
+    bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
+    if bad_betas:
+        ap.error(f"--ensemble-priors: expected finite prior weights >= 0, got {bad_betas[0]:g}")
+    if args.threads < 1:
+        ap.error(f"--threads: expected at least 1, got {args.threads}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     agent, ckpt = load_agent(args.run_dir)

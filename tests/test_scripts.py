@@ -154,7 +154,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
     recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables and,
     with --ensemble-priors, section 7; neither warns about read-only arrays or empty means, and neither writes to
-    the run."""
+    the run. diagnose_stall's bad flags (no or a negative or non-finite prior weight, no thread) give one line."""
     import subprocess
 
     import numpy as np
@@ -184,3 +184,10 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert "## 7. reward ensembles with randomised prior functions" in diag and "\nbeta = 1: 4 x 64 units" in diag
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
+    for argv, message in ((["--ensemble-priors"], "--ensemble-priors: expected at least one argument"),
+                          (["--ensemble-priors", "1", "-1"], "--ensemble-priors: expected finite prior weights >= 0, got -1"),
+                          (["--ensemble-priors", "nan"], "--ensemble-priors: expected finite prior weights >= 0, got nan"),
+                          (["--threads", "0"], "--threads: expected at least 1, got 0")):
+        bad = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert), *argv],
+                             capture_output=True, text=True)
+        assert bad.returncode == 2 and message in bad.stderr and bad.stdout == "", (argv, bad.stderr)
