@@ -1,6 +1,7 @@
 """Time the training loop's update on a run's own state, next to what the machine did meanwhile.
 
     python3 scripts/update_timing.py RUN_DIR [--updates 5] [--blocks 6] [--pause-s 5] [--threads 2] [--same-batch]
+                                     [--eager] [--flush-denormals]
 
 RUN_DIR is a ``simreal train`` run directory. It is copied to a temporary directory (resuming cuts a run's
 metrics back to its checkpoint, so the run itself is never opened for writing), resumed there exactly as
@@ -10,6 +11,12 @@ seconds per update, the process's CPU time over wall time (2.0 = both threads bu
 steal over the block (``models/cpu_steal.py``) and the process's major page faults. A slow block with high steal
 is the host's neighbours; one with major faults is pages read back from disk; one with neither is the code.
 ``--same-batch`` feeds every update one replay batch (drawn once): if blocks still differ, the data is not why.
+
+The update is timed as the run trained it: compiled (``DreamerAgent.compile_updates``) when the run was started with
+``simreal train --compile``, eager otherwise; the first line says which. ``--eager`` times a compiled run's update
+eagerly. The first, untimed update compiles (a minute or more on 2 cores; inductor's disk cache shortens it).
+``--flush-denormals`` sets ``torch.set_flush_denormal(True)`` before timing: if blocks get faster, denormal floats
+were slowing the update.
 """
 
 from __future__ import annotations
@@ -32,6 +39,12 @@ from simreal.models.cpu_steal import StealMeter
 from simreal.models.train import Trainer
 
 
+def timed_compiled(run_args: dict, eager: bool) -> bool:
+    """Whether to time the update compiled: as the run trained (its saved ``compile`` argument; runs saved before
+    ``--compile`` existed trained eagerly), unless ``--eager`` asks for the eager update."""
+    return bool(run_args.get("compile", False)) and not eager
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=pathlib.Path)
@@ -40,6 +53,8 @@ def main() -> None:
     ap.add_argument("--pause-s", type=float, default=5.0, help="seconds between blocks")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--same-batch", action="store_true", help="every update gets one batch, sampled once")
+    ap.add_argument("--eager", action="store_true", help="time a --compile run's update eagerly")
+    ap.add_argument("--flush-denormals", action="store_true", help="torch.set_flush_denormal(True) before timing")
     args = ap.parse_args()
     for name in ("updates", "blocks", "threads"):
         if getattr(args, name) < 1:
@@ -49,20 +64,27 @@ def main() -> None:
     saved = json.loads((args.run_dir / "config.json").read_text()) if (args.run_dir / "config.json").exists() else None
     if saved is None or "config" not in saved or "args" not in saved:
         ap.error(f"{args.run_dir}: expected a simreal train run directory (its config.json with 'config' and 'args')")
+    compiled = timed_compiled(saved["args"], eager=args.eager)
     torch.set_num_threads(args.threads)
+    if args.flush_denormals and not torch.set_flush_denormal(True):
+        ap.error("--flush-denormals: this CPU does not support flushing denormals (torch.set_flush_denormal)")
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = pathlib.Path(tmp) / "run"
         shutil.copytree(args.run_dir, run_dir, ignore=shutil.ignore_patterns("tb"))
         env_id, env_kwargs = saved["args"]["env"], saved["args"].get("env_kwargs") or {}
         trainer = Trainer(Config.from_dict(saved["config"]), saved["args"]["agent"],
                           lambda: gym.make(env_id, **env_kwargs), lambda: gym.make(env_id, **env_kwargs), run_dir,
-                          seed=int(saved["args"]["seed"]), progress=False, print_fn=lambda s: print(s, file=sys.stderr))
+                          seed=int(saved["args"]["seed"]), progress=False, print_fn=lambda s: print(s, file=sys.stderr),
+                          compile_updates=compiled)
         if trainer.resumed_from is None:
             ap.error(f"{args.run_dir}: has no checkpoint to resume")
         if args.same_batch:
             batch = trainer._sample_batch()
             trainer._sample_batch = lambda: batch
-        trainer._update()  # the first update allocates and creates oneDNN primitives: not timed
+        how = "as the run trained" if compiled == bool(saved["args"].get("compile")) else "the run trained compiled"
+        print(f"# update: {'compiled' if compiled else 'eager'}, {how}"
+              f"{', denormals flushed' if args.flush_denormals else ''}", flush=True)
+        trainer._update()  # the first update allocates, creates oneDNN primitives (and compiles): not timed
         print(f"{'block':>5} {'s/update':>9} {'cpu/wall':>9} {'steal':>7} {'major faults':>13}")
         for block in range(args.blocks):
             if block:

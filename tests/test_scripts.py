@@ -79,22 +79,34 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path, smo
     out = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
                           "--blocks", "2", "--pause-s", "0", "--threads", "1"], capture_output=True, text=True,
                          check=True).stdout.splitlines()
-    rows = [line.split() for line in out[1:]]
-    assert out[0].split()[:2] == ["block", "s/update"] and [r[0] for r in rows] == ["0", "1"]
+    assert out[0] == "# update: eager, as the run trained", out[0]  # the smoke run trained eagerly
+    rows = [line.split() for line in out[2:]]
+    assert out[1].split()[:2] == ["block", "s/update"] and [r[0] for r in rows] == ["0", "1"]
     for _, seconds, cpu_per_wall, steal, faults in rows:
         assert float(seconds) > 0 and float(cpu_per_wall) > 0 and int(faults) >= 0
         if sys.platform.startswith("linux"):
             assert 0.0 <= float(steal.rstrip("%")) <= 100.0
     same = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(run_dir), "--updates", "1",
-                           "--blocks", "1", "--threads", "1", "--same-batch"], capture_output=True, text=True,
-                          check=True).stdout.splitlines()
-    assert [line.split()[0] for line in same[1:]] == ["0"]
+                           "--blocks", "1", "--threads", "1", "--same-batch", "--flush-denormals"],
+                          capture_output=True, text=True, check=True).stdout.splitlines()
+    assert same[0] == "# update: eager, as the run trained, denormals flushed", same[0]
+    assert [line.split()[0] for line in same[2:]] == ["0"]
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
     for argv, message in (([str(tmp_path)], f"{tmp_path}: expected a simreal train run directory"),
                           ([str(run_dir), "--updates", "0"], "--updates: expected at least 1, got 0"),
                           ([str(run_dir), "--pause-s", "-1"], "--pause-s: expected seconds >= 0, got -1.0")):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), *argv], capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+
+
+def test_update_timing_times_the_update_as_the_run_trained_it():
+    """update_timing.py compiles the update exactly when the run's saved arguments say it trained with --compile
+    (runs saved before the flag existed trained eagerly), and --eager overrides that."""
+    update_timing = load_script("update_timing")
+    assert update_timing.timed_compiled({"compile": True}, eager=False) is True
+    assert update_timing.timed_compiled({"compile": True}, eager=True) is False
+    assert update_timing.timed_compiled({"compile": False}, eager=False) is False
+    assert update_timing.timed_compiled({}, eager=False) is False
 
 
 def test_ridge_probe_recovers_a_linear_map():
