@@ -39,10 +39,10 @@ from simreal.models.cpu_steal import StealMeter
 from simreal.models.train import Trainer
 
 
-def timed_compiled(run_args: dict, eager: bool) -> bool:
-    """Whether to time the update compiled: as the run trained (its saved ``compile`` argument; runs saved before
-    ``--compile`` existed trained eagerly), unless ``--eager`` asks for the eager update."""
-    return bool(run_args.get("compile", False)) and not eager
+def trained_compiled(run_args: dict) -> bool:
+    """Whether the run trained with ``simreal train --compile``: its saved ``compile`` argument (runs saved before
+    the flag existed trained eagerly)."""
+    return bool(run_args.get("compile", False))
 
 
 def main() -> None:
@@ -64,7 +64,8 @@ def main() -> None:
     saved = json.loads((args.run_dir / "config.json").read_text()) if (args.run_dir / "config.json").exists() else None
     if saved is None or "config" not in saved or "args" not in saved:
         ap.error(f"{args.run_dir}: expected a simreal train run directory (its config.json with 'config' and 'args')")
-    compiled = timed_compiled(saved["args"], eager=args.eager)
+    run_compiled = trained_compiled(saved["args"])
+    compiled = run_compiled and not args.eager
     torch.set_num_threads(args.threads)
     if args.flush_denormals and not torch.set_flush_denormal(True):
         ap.error("--flush-denormals: this CPU does not support flushing denormals (torch.set_flush_denormal)")
@@ -81,8 +82,8 @@ def main() -> None:
         if args.same_batch:
             batch = trainer._sample_batch()
             trainer._sample_batch = lambda: batch
-        how = "as the run trained" if compiled == bool(saved["args"].get("compile")) else "the run trained compiled"
-        print(f"# update: {'compiled' if compiled else 'eager'}, {how}"
+        print(f"# update: {'compiled' if compiled else 'eager'}, "
+              f"{'as the run trained' if compiled == run_compiled else 'the run trained compiled'}"
               f"{', denormals flushed' if args.flush_denormals else ''}", flush=True)
         trainer._update()  # the first update allocates, creates oneDNN primitives (and compiles): not timed
         print(f"{'block':>5} {'s/update':>9} {'cpu/wall':>9} {'steal':>7} {'major faults':>13}")

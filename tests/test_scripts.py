@@ -92,6 +92,19 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path, smo
     assert same[0] == "# update: eager, as the run trained, denormals flushed", same[0]
     assert [line.split()[0] for line in same[2:]] == ["0"]
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    # A run that trained with --compile, timed with --eager: the update stays eager, and the first line says so.
+    import json
+    import shutil
+
+    compiled_run = tmp_path / "compiled_run"
+    shutil.copytree(run_dir, compiled_run, ignore=shutil.ignore_patterns("tb"))
+    saved = json.loads((compiled_run / "config.json").read_text())
+    saved["args"]["compile"] = True
+    (compiled_run / "config.json").write_text(json.dumps(saved))
+    eager = subprocess.run([sys.executable, str(SCRIPTS / "update_timing.py"), str(compiled_run), "--updates", "1",
+                            "--blocks", "1", "--threads", "1", "--eager"], capture_output=True, text=True,
+                           check=True).stdout.splitlines()
+    assert eager[0] == "# update: eager, the run trained compiled", eager[0]
     for argv, message in (([str(tmp_path)], f"{tmp_path}: expected a simreal train run directory"),
                           ([str(run_dir), "--updates", "0"], "--updates: expected at least 1, got 0"),
                           ([str(run_dir), "--pause-s", "-1"], "--pause-s: expected seconds >= 0, got -1.0")):
@@ -99,14 +112,13 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path, smo
         assert bad.returncode == 2 and message in bad.stderr, bad.stderr
 
 
-def test_update_timing_times_the_update_as_the_run_trained_it():
-    """update_timing.py compiles the update exactly when the run's saved arguments say it trained with --compile
-    (runs saved before the flag existed trained eagerly), and --eager overrides that."""
+def test_update_timing_reads_whether_the_run_trained_compiled():
+    """update_timing.py compiles the update exactly when the run's saved arguments say it trained with --compile;
+    runs saved before the flag existed trained eagerly."""
     update_timing = load_script("update_timing")
-    assert update_timing.timed_compiled({"compile": True}, eager=False) is True
-    assert update_timing.timed_compiled({"compile": True}, eager=True) is False
-    assert update_timing.timed_compiled({"compile": False}, eager=False) is False
-    assert update_timing.timed_compiled({}, eager=False) is False
+    assert update_timing.trained_compiled({"compile": True}) is True
+    assert update_timing.trained_compiled({"compile": False}) is False
+    assert update_timing.trained_compiled({}) is False
 
 
 def test_ridge_probe_recovers_a_linear_map():
