@@ -82,17 +82,25 @@ class Agent(nn.Module):
         return None
 
     def act(self, obs: dict[str, torch.Tensor], is_first: torch.Tensor, state: Any, explore: bool,
-            ) -> tuple[torch.Tensor, Any]:
-        """obs[image]: uint8 (B, H, W, 3); is_first (B,) bool. Returns action (B, A) in [-1, 1] and the new state."""
+            noise: torch.Tensor | None = None) -> tuple[torch.Tensor, Any]:
+        """obs[image]: uint8 (B, H, W, 3); is_first (B,) bool. Returns action (B, A) in [-1, 1] and the new state.
+
+        ``noise`` (B, A), with ``explore``: the standard-normal part of the exploration sample, mean + std * noise
+        (models/action_noise.py's correlated draws); None draws it white, fresh. Ignored without ``explore``.
+        """
         raise NotImplementedError
 
     @torch.no_grad()
     def act_numpy(self, obs: dict[str, np.ndarray], is_first: bool, state: Any, explore: bool,
-                  ) -> tuple[np.ndarray, Any]:
-        """Single unbatched env observation -> action (A,) float32 (on the CPU), new state (on the agent's device)."""
+                  noise: torch.Tensor | None = None) -> tuple[np.ndarray, Any]:
+        """Single unbatched env observation -> action (A,) float32 (on the CPU), new state (on the agent's device).
+
+        ``noise``: (A,), as :meth:`act`'s."""
         image = torch.from_numpy(np.ascontiguousarray(obs[OBS_IMAGE]))[None].to(self.device)
         first = torch.tensor([is_first], device=self.device)
-        action, state = self.act({OBS_IMAGE: image}, first, state, explore)
+        if noise is not None:
+            noise = noise.to(self.device)[None]
+        action, state = self.act({OBS_IMAGE: image}, first, state, explore, noise)
         return action[0].cpu().numpy().astype(np.float32), state
 
     # ----- updates -----------------------------------------------------------------------------------------------

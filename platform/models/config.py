@@ -29,6 +29,7 @@ Every field is documented where it is declared and validated in
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -260,6 +261,10 @@ class LoopConfig:
     """Write a checkpoint every this many training episodes (also after prefill and after pretraining)."""
     log_every_updates: int = 50
     """Average and log update metrics every this many updates."""
+    action_noise_beta: float = 0.0
+    """Spectral exponent of the exploration noise of the training episodes (models/action_noise.py): 0 draws it
+    white, fresh each step (the agents' own sampling, the papers'); beta > 0 draws each episode's noise as one
+    sequence with power ~ 1/f^beta (1 pink, 2 red), same per-step std, correlated across steps (not in the paper)."""
 
     def __post_init__(self) -> None:
         _positive(self, "seq_len", "batch_size", "eval_every_episodes", "replay_capacity_steps",
@@ -268,6 +273,10 @@ class LoopConfig:
                       "eval_episodes")
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ValueError(f"LoopConfig.max_episode_steps must be > 0 or None, got {self.max_episode_steps=}")
+        beta = self.action_noise_beta
+        if isinstance(beta, bool) or not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
+            raise ValueError(f"LoopConfig.action_noise_beta must be a finite number >= 0 (0 white, 1 pink), "
+                             f"got {self.action_noise_beta=}")
 
 
 @dataclass

@@ -119,7 +119,7 @@ class DreamerAgent(Agent):
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], is_first: torch.Tensor, state: tuple[RSSMState, torch.Tensor] | None,
-            explore: bool) -> tuple[torch.Tensor, tuple[RSSMState, torch.Tensor]]:
+            explore: bool, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[RSSMState, torch.Tensor]]:
         images = obs[OBS_IMAGE]
         B = images.shape[0]
         if state is None:
@@ -128,7 +128,14 @@ class DreamerAgent(Agent):
         embed = self.world_model.embed(images)
         latent = self.world_model.rssm.observe_step(latent, prev_action, embed, is_first)
         dist = self.actor(latent.features())
-        action = (dist.sample() if explore else dist.mean).clamp(-1.0, 1.0)
+        if not explore:
+            action = dist.mean
+        elif noise is None:
+            action = dist.sample()
+        else:
+            check_shape("act noise (B, A)", noise, tuple(dist.mean.shape))
+            action = dist.mean + dist.stddev * noise
+        action = action.clamp(-1.0, 1.0)
         return action, (latent, action)
 
     # ----- updates -----------------------------------------------------------------------------------------------

@@ -112,12 +112,16 @@ class DrQV2Agent(Agent):
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], is_first: torch.Tensor, state: None, explore: bool,
-            ) -> tuple[torch.Tensor, None]:
+            noise: torch.Tensor | None = None) -> tuple[torch.Tensor, None]:
         mean = self.actor(self.encoder(preprocess_images(obs[OBS_IMAGE])))
         if not explore:
             return mean, None
         self.env_steps += mean.shape[0]
-        return (mean + self.exploration_std() * torch.randn_like(mean)).clamp(-1.0, 1.0), None
+        if noise is None:
+            noise = torch.randn_like(mean)
+        else:
+            check_shape("act noise (B, A)", noise, tuple(mean.shape))
+        return (mean + self.exploration_std() * noise).clamp(-1.0, 1.0), None
 
     def _policy_sample(self, encoded: torch.Tensor, std: float) -> torch.Tensor:
         mean = self.actor(encoded)

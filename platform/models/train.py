@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from .action_noise import EpisodeNoise
 from .agent_base import Agent, resolve_device
 from .agents import make_agent
 from .checkpoint import (REPLAY_DIR, atomic_write_text, check_same_camera, env_camera, find_checkpoint,
@@ -123,9 +124,12 @@ def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "c
     return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
 
 
-def agent_policy(agent: Agent, explore: bool) -> Callable[[dict[str, np.ndarray], bool, Any], tuple[np.ndarray, Any]]:
+def agent_policy(agent: Agent, explore: bool, noise: EpisodeNoise | None = None,
+                 ) -> Callable[[dict[str, np.ndarray], bool, Any], tuple[np.ndarray, Any]]:
+    """The agent as a rollout policy; with ``explore`` and ``noise``, its exploration draws come from ``noise``."""
     def policy(obs: dict[str, np.ndarray], is_first: bool, state: Any) -> tuple[np.ndarray, Any]:
-        return agent.act_numpy(obs, is_first, state, explore)
+        draw = noise.next(is_first) if explore and noise is not None else None
+        return agent.act_numpy(obs, is_first, state, explore, draw)
 
     return policy
 
@@ -200,6 +204,12 @@ class Trainer:
         self.action_dim = int(space.shape[0])
         image_space = self.env.observation_space["image"]
         self.image_hw = tuple(int(x) for x in image_space.shape[:2])
+        # Correlated exploration noise (LoopConfig.action_noise_beta > 0): one sequence per training episode, as long
+        # as the env's truncation (1000 steps per sequence if it has none).
+        self.episode_noise: EpisodeNoise | None = None
+        if cfg.loop.action_noise_beta > 0:
+            horizon = cfg.loop.max_episode_steps or getattr(self.env.spec, "max_episode_steps", None) or 1000
+            self.episode_noise = EpisodeNoise(cfg.loop.action_noise_beta, horizon, self.action_dim)
         self.counters = {"env_steps": 0, "prefill_episodes": 0, "pretrain_updates": 0, "train_episodes": 0,
                          "updates": 0}
         seed_everything(seed)
@@ -360,7 +370,8 @@ class Trainer:
                 progress.update(task, description=f"episode {e + 1}/{loop.train_episodes} "
                                                   f"step {self.counters['env_steps']}")
                 t_start = time.perf_counter()
-                stats = self._collect(agent_policy(self.agent, explore=True), episode_seed(self.seed, 1, e))
+                stats = self._collect(agent_policy(self.agent, explore=True, noise=self.episode_noise),
+                                      episode_seed(self.seed, 1, e))
                 self.logger.log({"episode/return": stats.return_, "episode/length": stats.length_steps,
                                  "episode/out_of_area": float(stats.out_of_area), "episode/prefill": 0.0},
                                 self.counters["env_steps"], self.counters["updates"])

@@ -1,0 +1,131 @@
+"""Colored exploration noise (models/action_noise.py): its marginal variance and spectrum, the per-episode
+sequences, the agents' use of a given draw, and a smoke training run whose episodes act with red noise."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from simreal.models import TrainArgs, run_train
+from simreal.models.action_noise import EpisodeNoise, colored_noise
+from simreal.models.agents import make_agent
+from simreal.models.config import apply_overrides, get_preset
+from simreal.constants import OBS_IMAGE
+
+torch.set_num_threads(1)
+
+
+def draws(beta: float, steps: int, n: int, seed: int = 0) -> np.ndarray:
+    gen = torch.Generator().manual_seed(seed)
+    return colored_noise(beta, steps, n, generator=gen).numpy()  # (steps, n)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0, 2.0])
+@pytest.mark.parametrize("steps", [199, 200])  # odd and even lengths (with and without a Nyquist term)
+def test_every_step_has_unit_variance(beta, steps):
+    x = draws(beta, steps, 2000)
+    assert x.shape == (steps, 2000) and x.dtype == np.float32
+    per_step = x.var(axis=1)  # across 2000 independent sequences, at each step
+    assert abs(per_step.mean() - 1.0) < 0.05, per_step.mean()
+    assert np.all(np.abs(per_step - 1.0) < 0.2)
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0, 2.0])
+def test_power_spectrum_falls_as_one_over_f_to_the_beta(beta):
+    steps = 256
+    x = draws(beta, steps, 500, seed=1)
+    power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).mean(axis=1)  # mean periodogram over the sequences
+    f = np.fft.rfftfreq(steps)
+    band = slice(2, -1)  # above the 1/steps cutoff, below Nyquist
+    slope = np.polyfit(np.log(f[band]), np.log(power[band]), 1)[0]
+    assert abs(slope + beta) < 0.1, slope
+
+
+def test_correlation_across_steps_grows_with_beta():
+    lag1 = {}
+    for beta in (0.0, 1.0, 2.0):
+        x = draws(beta, 200, 1000, seed=2)
+        lag1[beta] = float(np.mean(x[1:] * x[:-1]) / np.mean(x * x))
+    assert abs(lag1[0.0]) < 0.02 and 0.3 < lag1[1.0] < lag1[2.0], lag1
+
+
+@pytest.mark.parametrize("beta", [-0.5, float("nan"), float("inf"), True])
+def test_a_bad_beta_is_refused_with_one_line(beta):
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0") as err:
+        colored_noise(beta, 10, 1)
+    assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match="EpisodeNoise: beta"):
+        EpisodeNoise(beta, 10, 1)
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "none"])
+def test_config_refuses_a_bad_action_noise_beta(value):
+    with pytest.raises(ValueError, match="LoopConfig.action_noise_beta must be a finite number >= 0") as err:
+        apply_overrides(get_preset("smoke"), [f"loop.action_noise_beta={value}"])
+    assert "\n" not in str(err.value)
+
+
+def test_episode_noise_steps_through_one_sequence_per_episode():
+    torch.manual_seed(5)
+    noise = EpisodeNoise(1.0, horizon=4, dims=3)
+    first = torch.stack([noise.next(is_first=t == 0) for t in range(4)])
+    torch.manual_seed(5)
+    assert torch.equal(first, colored_noise(1.0, 4, 3))  # the steps of one episode are one sequence's rows
+    fifth = noise.next(is_first=False)  # past the horizon: a fresh sequence, not an IndexError
+    again = noise.next(is_first=True)  # a new episode starts a new sequence
+    assert fifth.shape == again.shape == (3,)
+    assert not torch.equal(fifth, first[0]) and not torch.equal(again, fifth)
+
+
+@pytest.mark.parametrize("name", ["daydreaming", "drqv2"])
+def test_agents_act_with_the_given_standard_normal_draw(name):
+    cfg = get_preset("smoke")
+    torch.manual_seed(0)
+    agent = make_agent(name, cfg, action_dim=4, image_hw=(64, 64))
+    obs = {OBS_IMAGE: torch.randint(0, 255, (2, 64, 64, 3), dtype=torch.uint8)}
+    first = torch.ones(2, dtype=torch.bool)
+
+    def act(explore: bool, noise: torch.Tensor | None = None) -> torch.Tensor:
+        torch.manual_seed(1)  # the same posterior sample of the latent (daydreaming) in every call
+        return agent.act(obs, first, None, explore=explore, noise=noise)[0]
+
+    mode = act(False)
+    torch.testing.assert_close(act(True, torch.zeros(2, 4)), mode)  # no noise: the policy's mean
+    assert not torch.allclose(act(True), mode)  # while a white draw moves it
+    z = torch.full((2, 4), 0.05)
+    small = act(True, z)
+    std = (small - mode) / z  # mean + std * noise (inside the [-1, 1] clamp)
+    if name == "drqv2":
+        torch.testing.assert_close(std, torch.full_like(std, agent.exploration_std()))
+    else:
+        assert torch.all(std >= cfg.behavior.actor_min_std - 1e-5) and torch.all(std <= cfg.behavior.actor_max_std + 1e-5)
+        torch.testing.assert_close(act(True, 2 * z) - mode, 2 * (small - mode))
+    with pytest.raises(ValueError, match="act noise"):
+        agent.act(obs, first, None, explore=True, noise=torch.zeros(2, 3))
+
+
+def _mean_step_change(run_dir: Path, prefill: int) -> float:
+    files = sorted((run_dir / "replay").glob("ep_*.npz"), key=lambda p: int(p.stem[3:]))[prefill:]
+    changes = [np.diff(np.load(f)["action"][1:], axis=0) for f in files]  # frame 0 holds no action
+    return float(np.mean(np.concatenate(changes) ** 2))
+
+
+def test_training_episodes_act_with_correlated_noise(tmp_path):
+    """Smoke runs with red noise (beta = 2) and with the default white noise, same seed: the red run's actions
+    change less from step to step (the actor's std is the same; only the draws' correlation differs). The smoke
+    episodes are short (6-20 steps) and the untrained actor's mean moves too, so the margin is ~2x, not the ~100x
+    of the draws alone; with the noise not wired into the loop the two runs would be identical."""
+    change = {}
+    for beta in (0.0, 2.0):
+        run_dir = tmp_path / f"beta{beta}"
+        summary = run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke",
+                                      run_dir=run_dir, progress=False, num_threads=1, train_episodes=4,
+                                      set=(f"loop.action_noise_beta={beta}",)))
+        saved = json.loads((run_dir / "config.json").read_text())
+        assert saved["config"]["loop"]["action_noise_beta"] == beta
+        change[beta] = _mean_step_change(run_dir, summary["counters"]["prefill_episodes"])
+    assert change[2.0] < 0.6 * change[0.0], change
