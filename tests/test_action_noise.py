@@ -10,10 +10,14 @@ import numpy as np
 import pytest
 import torch
 
+import gymnasium as gym
+
+import simreal.envs  # noqa: F401  (registers the ids)
 from simreal.models import TrainArgs, run_train
 from simreal.models.action_noise import EpisodeNoise, colored_noise
 from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
+from simreal.models.train import episode_horizon
 from simreal.constants import OBS_IMAGE
 
 torch.set_num_threads(1)
@@ -25,7 +29,7 @@ def draws(beta: float, steps: int, n: int, seed: int = 0) -> np.ndarray:
 
 
 @pytest.mark.parametrize("beta", [0.0, 0.5, 1.0, 2.0])
-@pytest.mark.parametrize("steps", [199, 200])  # odd and even lengths (with and without a Nyquist term)
+@pytest.mark.parametrize("steps", [1, 199, 200])  # one step, odd and even lengths (without and with a Nyquist term)
 def test_every_step_has_unit_variance(beta, steps):
     x = draws(beta, steps, 2000)
     assert x.shape == (steps, 2000) and x.dtype == np.float32
@@ -106,6 +110,14 @@ def test_agents_act_with_the_given_standard_normal_draw(name):
         torch.testing.assert_close(act(True, 2 * z) - mode, 2 * (small - mode))
     with pytest.raises(ValueError, match="act noise"):
         agent.act(obs, first, None, explore=True, noise=torch.zeros(2, 3))
+
+
+def test_episode_noise_sequences_are_as_long_as_the_env_truncates():
+    """One sequence per episode of the env's real length: Reach truncates itself at 200 steps (gymnasium's spec has no
+    limit), a max_episode_steps override lands in gymnasium's TimeLimit, and the smaller one applies."""
+    assert episode_horizon(gym.make("simreal/Reach-sim-v0")) == 200
+    assert episode_horizon(gym.make("simreal/Reach-sim-v0", max_episode_steps=37)) == 37
+    assert episode_horizon(gym.make("simreal/Reach-sim-v0", max_episode_steps=500)) == 200
 
 
 def _mean_step_change(run_dir: Path, prefill: int) -> float:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import pathlib
+import shutil
 import sys
 
 import pytest
@@ -93,9 +95,6 @@ def test_update_timing_resumes_a_copy_and_leaves_the_run_as_it_was(tmp_path, smo
     assert [line.split()[0] for line in same[2:]] == ["0"]
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
     # A run that trained with --compile, timed with --eager: the update stays eager, and the first line says so.
-    import json
-    import shutil
-
     compiled_run = tmp_path / "compiled_run"
     shutil.copytree(run_dir, compiled_run, ignore=shutil.ignore_patterns("tb"))
     saved = json.loads((compiled_run / "config.json").read_text())

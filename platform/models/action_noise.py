@@ -37,8 +37,6 @@ def colored_noise(beta: float, steps: int, dims: int, generator: torch.Generator
     check_beta(beta, "colored_noise: beta")
     if steps < 1 or dims < 1:
         raise ValueError(f"colored_noise: steps and dims must be >= 1, got {steps=}, {dims=}")
-    if steps == 1:
-        return torch.randn(1, dims, generator=generator)
     freqs = torch.fft.rfftfreq(steps, dtype=torch.float64).clamp_min(1.0 / steps)  # (F,) cycles per step
     scale = freqs.pow(-beta / 2.0)  # amplitude: power ~ f^-beta
     real = torch.randn(dims, freqs.numel(), generator=generator, dtype=torch.float64) * scale

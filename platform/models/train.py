@@ -119,6 +119,15 @@ def env_factory(env_id: str, gap: str | None = None, env_kwargs: dict[str, Any] 
     return make
 
 
+def episode_horizon(env: gym.Env, default: int = 1000) -> int:
+    """Steps after which ``env`` truncates an episode: the smaller of gymnasium's TimeLimit (``spec``, where a
+    ``max_episode_steps`` override lands) and the env's own limit (simreal's envs truncate at their task's 200
+    themselves); ``default`` if it has neither."""
+    limits = [int(n) for n in (getattr(env.spec, "max_episode_steps", None),
+                               getattr(env.unwrapped, "max_episode_steps", None)) if n]
+    return min(limits, default=default)
+
+
 def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     """numpy replay batch -> torch tensors on ``device`` (on the CPU, no copies where the dtype already matches)."""
     return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
@@ -204,12 +213,10 @@ class Trainer:
         self.action_dim = int(space.shape[0])
         image_space = self.env.observation_space["image"]
         self.image_hw = tuple(int(x) for x in image_space.shape[:2])
-        # Correlated exploration noise (LoopConfig.action_noise_beta > 0): one sequence per training episode, as long
-        # as the env's truncation (1000 steps per sequence if it has none).
+        # Correlated exploration noise (LoopConfig.action_noise_beta > 0): one sequence per training episode.
         self.episode_noise: EpisodeNoise | None = None
         if cfg.loop.action_noise_beta > 0:
-            horizon = cfg.loop.max_episode_steps or getattr(self.env.spec, "max_episode_steps", None) or 1000
-            self.episode_noise = EpisodeNoise(cfg.loop.action_noise_beta, horizon, self.action_dim)
+            self.episode_noise = EpisodeNoise(cfg.loop.action_noise_beta, episode_horizon(self.env), self.action_dim)
         self.counters = {"env_steps": 0, "prefill_episodes": 0, "pretrain_updates": 0, "train_episodes": 0,
                          "updates": 0}
         seed_everything(seed)
