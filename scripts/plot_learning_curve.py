@@ -1,6 +1,7 @@
 """Plot a training run's evaluation return against env steps and wall-clock minutes.
 
     python3 scripts/plot_learning_curve.py RUN [RUN ...] OUT.png [--random-return R]
+    python3 scripts/plot_learning_curve.py RUN [RUN ...] --table [--from-updates 2500] [--after-min 30]
 
 Each RUN is a run dir (its metrics.jsonl, written by ``simreal train``) or a metrics file itself, e.g. the
 ``studies/learning/*.metrics.jsonl`` kept from runs whose dirs are gone. Draws eval/return
@@ -9,6 +10,11 @@ one colour per run; wall-clock minutes count from the run's first logged metric.
 resumed (``simreal train`` on the same run dir) has a pause in its metrics: gaps between consecutive metrics longer
 than ``--pause-s`` (default 300 s; an update logs every few seconds, an evaluation takes ~10 s) are taken out of
 the time axis, so the minutes are minutes of training.
+
+``--table`` prints, instead of a plot, the figures the study's tables quote, one markdown row per run: the
+evaluations' count, the best and the first at or above ``--target`` (with its minute and update count), how many
+reach it, the median after ``--after-min`` minutes, and the median over a window of updates common to all the runs
+(from ``--from-updates`` to the fewest updates any run reached), which compares runs on machines of different speed.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import statistics
 
 import matplotlib
 
@@ -44,32 +51,86 @@ def metrics_file(run: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def read_run(run: pathlib.Path, pause_s: float) -> tuple[list[dict], list[dict], int]:
+    """RUN's evaluation rows and training-episode rows (prefill left out), each with its ``minutes`` of training,
+    and the most updates any of its metrics records."""
+    metrics = metrics_file(run)
+    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if "time_s" in r]
+    if not rows:
+        raise SystemExit(f"{metrics}: no metrics yet")
+    for r, minutes in zip(rows, training_minutes([r["time_s"] for r in rows], pause_s)):
+        r["minutes"] = minutes
+    evals = [r for r in rows if "eval/return" in r]
+    train = [r for r in rows if "episode/return" in r and not r.get("episode/prefill")]
+    return evals, train, max((r.get("updates", 0) for r in rows), default=0)
+
+
+def summary(evals: list[dict], target: float, after_min: float, updates_window: tuple[int, int]) -> dict:
+    """The study's figures of one run's evaluations (see the module docstring); None where there is nothing."""
+    returns = [r["eval/return"] for r in evals]
+    best = max(evals, key=lambda r: r["eval/return"], default=None)
+    first = next((r for r in evals if r["eval/return"] >= target), None)
+    late = [r["eval/return"] for r in evals if r["minutes"] >= after_min]
+    lo, hi = updates_window
+    window = [r["eval/return"] for r in evals if lo <= r.get("updates", -1) <= hi]
+    return {"evals": len(evals), "best": best, "first": first, "at_target": sum(x >= target for x in returns),
+            "median_after": statistics.median(late) if late else None,
+            "median_window": statistics.median(window) if window else None, "window_evals": len(window)}
+
+
+def _at(row: dict | None) -> str:
+    if row is None:
+        return "never"
+    updates = f"{row['updates']:,} updates" if "updates" in row else "updates not logged"
+    return f"{row['eval/return']:.1f} at {row['minutes']:.1f} min, {updates}"
+
+
+def print_table(runs: list[pathlib.Path], labels: list[str], args: argparse.Namespace) -> None:
+    loaded, last_updates = zip(*(read_run(run, args.pause_s)[::2] for run in runs))
+    window = (int(args.from_updates), min(last_updates))
+    if window[0] > window[1]:
+        raise SystemExit(f"--from-updates {window[0]}: expected at most the fewest updates of any run "
+                         f"({window[1]}, {runs[last_updates.index(window[1])]})")
+    med = lambda x: "–" if x is None else f"{x:.1f}"  # noqa: E731
+    print(f"| run | evals | updates | best | first ≥ {args.target:g} | evals ≥ {args.target:g} | "
+          f"median after {args.after_min:g} min | median, {window[0]:,}–{window[1]:,} updates |")
+    print("|---|---:|---:|---|---|---:|---:|---:|")
+    for name, evals, updates in zip(labels, loaded, last_updates):
+        s = summary(evals, args.target, args.after_min, window)
+        print(f"| {name} | {s['evals']} | {updates:,} | {_at(s['best'])} | {_at(s['first'])} | {s['at_target']} | "
+              f"{med(s['median_after'])} | {med(s['median_window'])} ({s['window_evals']}) |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("paths", type=pathlib.Path, nargs="+", help="RUN [RUN ...] OUT.png (RUN: run dir or metrics file)")
+    parser.add_argument("paths", type=pathlib.Path, nargs="+",
+                        help="RUN [RUN ...] OUT.png, or RUN [RUN ...] with --table (RUN: run dir or metrics file)")
     parser.add_argument("--random-return", type=float, default=None, help="draw the random policy's return")
     parser.add_argument("--target", type=float, default=150.0, help="draw the target return (paper Table I level)")
     parser.add_argument("--labels", nargs="*", default=None, help="one label per run (default: the run dirs)")
     parser.add_argument("--pause-s", type=float, default=300.0,
                         help="gaps between metrics longer than this (a stopped and resumed run) leave the time axis")
+    parser.add_argument("--table", action="store_true", help="print the runs' summary table instead of plotting")
+    parser.add_argument("--after-min", type=float, default=30.0, help="--table: median of the evaluations after this")
+    parser.add_argument("--from-updates", type=int, default=2500,
+                        help="--table: the common update window starts here and ends at the fewest updates of any run")
     args = parser.parse_args()
-    if len(args.paths) < 2:
-        raise SystemExit("expected RUN [RUN ...] OUT.png")
-    run_dirs, out = args.paths[:-1], args.paths[-1]
+    if args.table:
+        run_dirs, out = args.paths, None
+    elif len(args.paths) < 2:
+        raise SystemExit("expected RUN [RUN ...] OUT.png (or RUN [RUN ...] --table)")
+    else:
+        run_dirs, out = args.paths[:-1], args.paths[-1]
     labels = args.labels or [str(d) for d in run_dirs]
     if len(labels) != len(run_dirs):
         raise SystemExit(f"--labels: expected {len(run_dirs)} labels, got {len(labels)}")
+    if out is None:
+        print_table(run_dirs, labels, args)
+        return
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for i, (run_dir, name) in enumerate(zip(run_dirs, labels)):
-        metrics = metrics_file(run_dir)
-        rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
-        if not rows:
-            raise SystemExit(f"{metrics}: no metrics yet")
-        rows = [r for r in rows if "time_s" in r]
-        for r, minutes in zip(rows, training_minutes([r["time_s"] for r in rows], args.pause_s)):
-            r["minutes"] = minutes
-        evals = [r for r in rows if "eval/return" in r]
-        train = [r for r in rows if "episode/return" in r and not r.get("episode/prefill")]
+        evals, train, _ = read_run(run_dir, args.pause_s)
         # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
         color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
         for ax, key in ((axes[0], "step"), (axes[1], "minutes")):

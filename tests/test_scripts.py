@@ -41,6 +41,62 @@ def test_learning_curve_reads_a_run_dir_or_a_kept_metrics_file(tmp_path):
     assert plot.metrics_file(kept) == kept
 
 
+def _write_metrics(path: pathlib.Path, evals: list[tuple[float, float, int]], last_updates: int) -> None:
+    """A metrics file as simreal train writes it: a loss row every minute from minute 0, (minute, eval return,
+    updates) evaluations with a training episode before each, a 10-minute pause (a stop and resume) after minute 20,
+    and a last loss row past the last evaluation."""
+    clock = lambda minute: 1_000_000.0 + 60.0 * minute + (600.0 if minute > 20 else 0.0)  # noqa: E731
+    rows = [{"step": 0, "updates": 0, "time_s": clock(m), "train/loss": 1.0} for m in range(int(evals[-1][0]) + 1)]
+    for minute, ret, updates in evals:
+        rows.append({"step": updates * 4, "updates": updates, "time_s": clock(minute) - 5, "episode/return": ret - 10,
+                     "episode/prefill": 0.0})
+        rows.append({"step": updates * 4, "updates": updates, "time_s": clock(minute), "eval/return": ret})
+    rows.append({"step": last_updates * 4, "updates": last_updates, "time_s": clock(evals[-1][0]) + 30,
+                 "train/loss": 1.0})
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update_window(tmp_path, capsys, monkeypatch):
+    """--table on two runs of different speed: the first evaluation at the target, the best, how many reach it,
+    the median after 30 min of training (the pause left out) and over 2,500 updates to the fewer of the two runs'
+    last updates, each checked against the rows written."""
+    plot = load_script("plot_learning_curve")
+    fast, slow = tmp_path / "fast.metrics.jsonl", tmp_path / "slow"
+    _write_metrics(fast, [(5, 100.0, 1000), (25, 149.0, 2600), (35, 152.0, 3400), (45, 151.0, 4400),
+                          (55, 140.0, 5200)], last_updates=5300)
+    slow.mkdir()
+    _write_metrics(slow / "metrics.jsonl", [(10, 90.0, 800), (40, 130.0, 2500), (50, 145.0, 3000),
+                                            (59, 148.0, 3900)], last_updates=4000)
+    evals, train, last = plot.read_run(fast, pause_s=300.0)
+    assert [r["eval/return"] for r in evals] == [100.0, 149.0, 152.0, 151.0, 140.0] and last == 5300
+    # The 11-minute gap after minute 20 (the pause and that minute's row-less training) leaves the time axis.
+    assert [r["minutes"] for r in evals] == pytest.approx([5.0, 24.0, 34.0, 44.0, 54.0])
+    assert len(train) == 5
+    s = plot.summary(evals, target=150.0, after_min=30.0, updates_window=(2500, 4000))
+    assert s["first"]["eval/return"] == 152.0 and s["best"]["eval/return"] == 152.0 and s["at_target"] == 2
+    assert s["median_after"] == pytest.approx(151.0)  # 152, 151, 140
+    assert s["median_window"] == pytest.approx(150.5) and s["window_evals"] == 2  # 2,600 and 3,400 updates
+    none = plot.summary(plot.read_run(slow, 300.0)[0], 150.0, 30.0, (2500, 4000))
+    assert none["first"] is None and none["at_target"] == 0 and none["median_window"] == pytest.approx(145.0)
+
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), str(slow), "--table",
+                                      "--labels", "fast", "slow"])
+    plot.main()
+    out = capsys.readouterr().out.splitlines()
+    assert "median, 2,500–4,000 updates" in out[0]  # the window ends at the slow run's 4,000 updates
+    assert out[2] == ("| fast | 5 | 5,300 | 152.0 at 34.0 min, 3,400 updates | 152.0 at 34.0 min, 3,400 updates "
+                      "| 2 | 151.0 | 150.5 (2) |")
+    assert out[3] == ("| slow | 4 | 4,000 | 148.0 at 58.0 min, 3,900 updates | never | 0 | 145.0 | 145.0 (3) |")
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), str(slow), "--table", "--from-updates",
+                                      "4500"])
+    with pytest.raises(SystemExit, match="--from-updates 4500: expected at most the fewest updates of any run "
+                                         r"\(4000, .*slow\)"):
+        plot.main()
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(tmp_path / "missing"), "--table"])
+    with pytest.raises(SystemExit, match="missing: expected a simreal train run dir with metrics.jsonl"):
+        plot.main()
+
+
 def test_gpu_check_passes_on_the_cpu_and_refuses_a_missing_gpu(capsys, monkeypatch):
     """scripts/gpu_check.py, the GPU machine's first check, as a dry run on the CPU: every check passes there (the
     agents learn, act and round-trip their weights), and asking for CUDA where torch sees none is a one-line error."""
