@@ -174,7 +174,7 @@ class Straightforward:
         return deter, prior
 
     def world_model_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, RSSMState]:
-        agent, wm = self.agent, self.agent.world_model
+        wm = self.agent.world_model
         rssm, cfg = wm.rssm, wm.cfg
         images = batch["image"]
         B, T = images.shape[:2]
@@ -184,7 +184,7 @@ class Straightforward:
         w = self._weights()
         deter = torch.zeros(B, rssm.deter_dim, device=images.device)
         stoch = torch.zeros(B, rssm.stoch_dim, device=images.device)
-        deters, stochs, kls, rewards, conts, embeds, keys, feats = [], [], [], [], [], [], [], []
+        deters, stochs, rewards, conts, embeds, keys, feats = [], [], [], [], [], [], []
         post_l, prior_l = [], []
         for t in range(T):
             keep = (~batch["is_first"][:, t]).float()[:, None]

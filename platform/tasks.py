@@ -13,7 +13,6 @@ component of 1 commands ``ACTION_SCALE_M_S`` (0.05 m/s) along that axis.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Literal
 
 import numpy as np

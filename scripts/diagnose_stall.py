@@ -35,9 +35,11 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import pathlib
 import sys
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -127,9 +129,11 @@ class PriorEnsemble(Disagreement):
         return super().forward(features) + self.beta * self.prior(features)
 
 
-def replay_reward_states(agent, replay: Replay, batch: int, seq_len: int, batches: int,
+def replay_reward_states(agent, replay: Replay, batch: int, seq_len: int, batches: int, seed: int,
                          ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Posterior states (N, F) and rewards (N, 1) of ``batches`` replay batches (each episode's first frame left out)."""
+    """Posterior states (N, F) and rewards (N, 1) of ``batches`` replay batches (each episode's first frame left
+    out), with torch seeded to ``seed`` first."""
+    torch.manual_seed(seed)
     feats, targets = [], []
     with torch.no_grad():
         for _ in range(batches):
@@ -138,7 +142,9 @@ def replay_reward_states(agent, replay: Replay, batch: int, seq_len: int, batche
             f, r, keep = ensemble_targets(post, data["reward"], data["is_first"], "reward")
             feats.append(f[keep])
             targets.append(r[keep])
-    return torch.cat(feats), torch.cat(targets)
+    feats, targets = torch.cat(feats), torch.cat(targets)
+    print(f"replay states for the ensembles: {len(feats)} frames from {batches} batches of {batch} x {seq_len}")
+    return feats, targets
 
 
 def fit_ensemble(ens: Disagreement, feats: torch.Tensor, targets: torch.Tensor, lr: float, steps: int) -> float:
@@ -164,17 +170,16 @@ def print_ensemble_by_distance(ens: Disagreement, states: dict[str, np.ndarray])
                                        "ensemble std": (spread.numpy(), ".4f")})
 
 
-def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndarray], batch: int, seq_len: int,
-                                batches: int = 120, steps: int = 4000) -> None:
+def reward_ensemble_by_distance(agent, states: dict[str, np.ndarray],
+                                replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], steps: int = 4000) -> None:
     """The spread of an ensemble of reward heads (models/explore.py, disagreement_target='reward') by distance
     band: the run's own ensemble if it trained one, else a fresh one with the run's BehaviorConfig sizes, fit
-    (``steps`` Adam steps, minibatches of 1024 frames) to the posterior states of ``batches`` replay batches. Its
-    spread is what reward + kappa * spread adds where the replay has no data."""
+    (``steps`` Adam steps, minibatches of 1024 frames) to ``replay_states()`` (see :func:`replay_reward_states`).
+    Its spread is what reward + kappa * spread adds where the replay has no data."""
     cfg = agent.ac_cfg
     ens = agent.explorer if cfg.intrinsic_scale > 0 and cfg.disagreement_target == "reward" else None
     if ens is None:
-        torch.manual_seed(0)
-        feats, targets = replay_reward_states(agent, replay, batch, seq_len, batches)
+        feats, targets = replay_states()
         ens = Disagreement(feats.shape[-1], 1, cfg.disagreement_models, cfg.disagreement_units, normalise=False)
         error = fit_ensemble(ens, feats, targets, cfg.disagreement_lr, steps)
         print(f"a fresh ensemble of {ens.models} x {ens.units} units, {steps} steps on {len(feats)} replay states: "
@@ -184,13 +189,14 @@ def reward_ensemble_by_distance(agent, replay: Replay, states: dict[str, np.ndar
     print_ensemble_by_distance(ens, states)
 
 
-def prior_ensembles_by_distance(agent, replay: Replay, states: dict[str, np.ndarray], batch: int, seq_len: int,
-                                betas: list[float], batches: int = 120, steps: int = 4000) -> None:
-    """For each beta, a fresh :class:`PriorEnsemble` (the run's BehaviorConfig sizes) fit to the same replay states
-    as section 6's fresh ensemble: does a prior keep the spread up at the goal the replay has not reached?"""
+def prior_ensembles_by_distance(agent, states: dict[str, np.ndarray],
+                                replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], betas: list[float],
+                                steps: int = 4000) -> None:
+    """For each beta, a fresh :class:`PriorEnsemble` (the run's BehaviorConfig sizes) fit to ``replay_states()``,
+    the same states as section 6's fresh ensemble: does a prior keep the spread up at the goal the replay has not
+    reached?"""
     cfg = agent.ac_cfg
-    torch.manual_seed(0)
-    feats, targets = replay_reward_states(agent, replay, batch, seq_len, batches)
+    feats, targets = replay_states()
     for beta in betas:
         torch.manual_seed(1)  # the same members' initial draws for every beta
         ens = PriorEnsemble(feats.shape[-1], cfg.disagreement_models, cfg.disagreement_units, beta)
@@ -341,13 +347,15 @@ def main() -> None:
     if args.noise_sigmas:
         print("\n## 5. pink action noise on the policy's mean, real env")
         noise_coverage(agent, ckpt["meta"]["env"], args.noise_sigmas)
+    # sections 6 and 7 fit to the same replay states, sampled once (and only if one of them needs them)
+    replay_states = functools.cache(lambda: replay_reward_states(agent, replay, cfg["loop"]["batch_size"],
+                                                                 cfg["loop"]["seq_len"], batches=120, seed=0))
     if args.reward_ensemble:
         print("\n## 6. an ensemble of reward heads by EE-goal distance (posterior states of the datasets)")
-        reward_ensemble_by_distance(agent, replay, states, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"])
+        reward_ensemble_by_distance(agent, states, replay_states)
     if args.ensemble_priors:
         print("\n## 7. reward ensembles with randomised prior functions, fit to the replay (posterior states of the datasets)")
-        prior_ensembles_by_distance(agent, replay, states, cfg["loop"]["batch_size"], cfg["loop"]["seq_len"],
-                                    args.ensemble_priors)
+        prior_ensembles_by_distance(agent, states, replay_states, args.ensemble_priors)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,7 @@ and compare the two camera images (plain and horizontally mirrored). Writes /tmp
     python3 scripts/reach_goal_views.py --front    # the front camera reach used before (scene.DEFAULT_CAMERA)
 """
 import sys
-import numpy as np, gymnasium as gym
-import simreal.envs  # noqa
+import numpy as np
 from simreal import constants as C
 from simreal import scene
 from simreal.envs import PandaTaskEnv

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import pathlib
+import re
 import shutil
 import sys
 
@@ -232,8 +233,9 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
     recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables and,
-    with --ensemble-priors, section 7; neither warns about read-only arrays or empty means, and neither writes to
-    the run. diagnose_stall's bad flags (no or a negative or non-finite prior weight, no thread) give one line."""
+    with --reward-ensemble and --ensemble-priors, sections 6 and 7, fit to replay states sampled once for both;
+    neither warns about read-only arrays or empty means, and neither writes to the run. diagnose_stall's bad flags
+    (no or a negative or non-finite prior weight, no thread) give one line."""
     import subprocess
 
     import numpy as np
@@ -257,10 +259,16 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert float(row.strip("| ").split("|")[-1]) == pytest.approx(expected_mm, abs=0.06)
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
     diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
-                               "--threads", "1", "--ensemble-priors", "1"], capture_output=True, text=True, check=True)
+                               "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1"],
+                              capture_output=True, text=True, check=True)
     assert "not writable" not in diag_run.stderr
     diag = diag_run.stdout
+    assert "## 6. an ensemble of reward heads" in diag and "\na fresh ensemble of 4 x 64 units" in diag
     assert "## 7. reward ensembles with randomised prior functions" in diag and "\nbeta = 1: 4 x 64 units" in diag
+    assert diag.count("replay states for the ensembles:") == 1  # sampled once, for section 6, and reused by 7
+    frames = re.search(r"replay states for the ensembles: (\d+) frames", diag).group(1)
+    assert f"units, 4000 steps on {frames} replay states" in diag.split("## 6.")[1].split("## 7.")[0]
+    assert f"units, 4000 steps on {frames} replay states" in diag.split("## 7.")[1]
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
     for argv, message in ((["--ensemble-priors"], "--ensemble-priors: expected at least one argument"),
