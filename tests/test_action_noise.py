@@ -1,5 +1,6 @@
 """Colored exploration noise (models/action_noise.py): its marginal variance and spectrum, the per-episode
-sequences, the agents' use of a given draw, and a smoke training run whose episodes act with red noise."""
+sequences, the agents' use of a given draw, a smoke training run whose episodes act with red noise, and its
+checkpoint loaded to explore with the same noise."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import torch
 import gymnasium as gym
 
 import simreal.envs  # noqa: F401  (registers the ids)
-from simreal.models import TrainArgs, run_train
+from simreal.models import TrainArgs, load_policy, run_train
 from simreal.models.action_noise import EpisodeNoise, colored_noise
 from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
@@ -126,18 +127,73 @@ def _mean_step_change(run_dir: Path, prefill: int) -> float:
     return float(np.mean(np.concatenate(changes) ** 2))
 
 
-def test_training_episodes_act_with_correlated_noise(tmp_path):
-    """Smoke runs with red noise (beta = 2) and with the default white noise, same seed: the red run's actions
-    change less from step to step (the actor's std is the same; only the draws' correlation differs). The smoke
-    episodes are short (6-20 steps) and the untrained actor's mean moves too, so the margin is ~2x, not the ~100x
-    of the draws alone; with the noise not wired into the loop the two runs would be identical."""
-    change = {}
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory) -> dict[float, tuple[Path, dict]]:
+    """Smoke runs with the default white noise and with red noise (beta = 2), same seed: run dir and summary."""
+    runs = {}
     for beta in (0.0, 2.0):
-        run_dir = tmp_path / f"beta{beta}"
-        summary = run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke",
-                                      run_dir=run_dir, progress=False, num_threads=1, train_episodes=4,
-                                      set=(f"loop.action_noise_beta={beta}",)))
+        run_dir = tmp_path_factory.mktemp(f"beta{beta}")
+        runs[beta] = run_dir, run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke",
+                                                  run_dir=run_dir, progress=False, num_threads=1, train_episodes=4,
+                                                  set=(f"loop.action_noise_beta={beta}",)))
+    return runs
+
+
+def test_training_episodes_act_with_correlated_noise(smoke_runs):
+    """The two smoke runs: the red run's actions change less from step to step (the actor's std is the same; only
+    the draws' correlation differs). The smoke episodes are short (6-20 steps) and the untrained actor's mean moves
+    too, so the margin is ~2x, not the ~100x of the draws alone; with the noise not wired into the loop the two runs
+    would be identical."""
+    change = {}
+    for beta, (run_dir, summary) in smoke_runs.items():
         saved = json.loads((run_dir / "config.json").read_text())
         assert saved["config"]["loop"]["action_noise_beta"] == beta
         change[beta] = _mean_step_change(run_dir, summary["counters"]["prefill_episodes"])
     assert change[2.0] < 0.6 * change[0.0], change
+
+
+def _loaded_draws(run_dir: Path, steps: int) -> list[list]:
+    """Two episodes of up to ``steps`` each with ``load_policy(run_dir, explore=True)`` on Reach: the ``noise``
+    argument each step handed the real agent's act_numpy (recorded by wrapping the bound method), per episode."""
+    policy = load_policy(run_dir, explore=True)
+    env = gym.make("simreal/Reach-sim-v0")
+    policy.check_env(env, "simreal/Reach-sim-v0")
+    act_numpy, episodes = policy.agent.act_numpy, []
+
+    def recording(obs, is_first, state, explore, noise=None):
+        episodes[-1].append(noise)
+        return act_numpy(obs, is_first, state, explore, noise)
+
+    policy.agent.act_numpy = recording
+    for episode in range(2):
+        obs, _ = env.reset(seed=episode)
+        policy.reset()
+        episodes.append([])
+        if episode == 0:
+            torch.manual_seed(7)  # the first call draws the episode's sequence from the global generator first
+        for _ in range(steps):
+            obs, _, terminated, truncated, _ = env.step(policy(obs))
+            if terminated or truncated:
+                break
+    env.close()
+    return episodes
+
+
+def test_loaded_policy_explores_with_the_checkpoints_noise(smoke_runs):
+    """``load_policy(..., explore=True)`` samples as the run's training episodes did: a red-noise checkpoint gets
+    one colored sequence of the env's episode length (200 on Reach) per episode, a white one the agent's own draws."""
+    red_dir, white_dir = smoke_runs[2.0][0], smoke_runs[0.0][0]
+    first, second = _loaded_draws(red_dir, steps=30)
+    torch.manual_seed(7)
+    expected = colored_noise(2.0, 200, 3)  # (horizon, action dims): Reach's episode length, its x, y, z velocity
+    assert len(first) >= 10, len(first)
+    torch.testing.assert_close(torch.stack(first), expected[:len(first)], rtol=0, atol=0)
+    assert not torch.equal(second[0], expected[len(first)])  # a new episode starts a new sequence
+    assert all(d is None for episode in _loaded_draws(white_dir, steps=5) for d in episode)
+    unchecked = load_policy(red_dir, explore=True)  # without check_env the sequence length is unknown
+    env = gym.make("simreal/Reach-sim-v0")
+    obs, _ = env.reset(seed=0)
+    env.close()
+    with pytest.raises(RuntimeError, match="call check_env"):
+        unchecked(obs)
+    assert load_policy(red_dir, explore=False)(obs).shape == (3,)  # acting with the mean needs no noise

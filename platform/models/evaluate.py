@@ -27,12 +27,13 @@ import torch
 
 from simreal.constants import WORLDS
 
+from .action_noise import EpisodeNoise
 from .agent_base import Agent
 from .agents import make_agent
 from .checkpoint import atomic_write_text, check_same_camera, env_camera, find_checkpoint, run_dir_of
 from .config import Config
 from .rollout import EpisodeStats, episode_seed, run_episode
-from .train import env_factory
+from .train import env_factory, episode_horizon
 
 
 @dataclass
@@ -84,25 +85,40 @@ class LoadedPolicy:
     """A checkpoint's policy as ``policy(obs) -> action`` with its recurrent state kept inside.
 
     Call :meth:`reset` at the start of every episode (the first call after it
-    marks the observation as is_first). ``explore=False`` acts with the policy's mean.
+    marks the observation as is_first). ``explore=False`` acts with the policy's mean; ``explore=True`` samples as
+    the checkpoint's training episodes did: white draws, or, for a run trained with ``loop.action_noise_beta`` > 0,
+    one colored-noise sequence per episode (models/action_noise.py), as long as the env's episode, which
+    :meth:`check_env` reads from the env (so it must come first).
     """
 
     def __init__(self, agent: Agent, explore: bool = False, description: str = "",
-                 trained_camera: dict[str, Any] | None = None):
+                 trained_camera: dict[str, Any] | None = None, action_noise_beta: float = 0.0):
         self.agent, self.explore, self.description = agent, explore, description
         self.trained_camera = trained_camera
+        self.action_noise_beta = action_noise_beta
+        self._noise: EpisodeNoise | None = None
         self._state: Any = None
         self._first = True
 
     def check_env(self, env: Any, env_id: str = "the env") -> None:
-        """Raise a one-line ValueError if ``env`` renders from another nominal camera than the agent was trained on."""
+        """Raise a one-line ValueError if ``env`` renders from another nominal camera than the agent was trained on;
+        with colored exploration noise, size its sequences to ``env``'s episodes."""
         check_same_camera(self.trained_camera, env_camera(env), f"checkpoint {self.description}", env_id)
+        if self.explore and self.action_noise_beta > 0:
+            self._noise = EpisodeNoise(self.action_noise_beta, episode_horizon(env), int(env.action_space.shape[0]))
 
     def reset(self) -> None:
         self._state, self._first = None, True
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        action, self._state = self.agent.act_numpy(obs, self._first, self._state, self.explore)
+        draw = None
+        if self.explore and self.action_noise_beta > 0:
+            if self._noise is None:
+                raise RuntimeError(f"policy {self.description}: explore=True with loop.action_noise_beta="
+                                   f"{self.action_noise_beta} draws one noise sequence per episode; call "
+                                   "check_env(env) first, which reads the episode length from the env")
+            draw = self._noise.next(self._first)
+        action, self._state = self.agent.act_numpy(obs, self._first, self._state, self.explore, draw)
         self._first = False
         return action
 
@@ -111,7 +127,8 @@ def load_policy(checkpoint_dir: Path, explore: bool = False) -> LoadedPolicy:
     """The policy of the checkpoint in ``checkpoint_dir`` (run dir or .pt), for ``simreal collect --policy``."""
     agent, ckpt = load_agent(Path(checkpoint_dir))
     return LoadedPolicy(agent, explore, description=f"{ckpt['agent']}:{ckpt['_file']}",
-                        trained_camera=ckpt.get("meta", {}).get("camera"))
+                        trained_camera=ckpt.get("meta", {}).get("camera"),
+                        action_noise_beta=Config.from_dict(ckpt["config"]).loop.action_noise_beta)
 
 
 def _bootstrap_ci(values: np.ndarray, seed: int, n_boot: int = 2000) -> tuple[float, float]:
