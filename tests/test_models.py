@@ -751,6 +751,27 @@ def test_replay_nstep_transitions_match_hand_computation():
     assert 4 not in set(out["image"][:, 0, 0, 0].tolist())  # the last frame starts no transition
 
 
+def test_replay_reward_priority_oversamples_the_rare_high_reward_frames():
+    """One 9-frame episode holds the single highest reward among 20 long low-reward ones (~800 frames): uniform
+    windows of 8 cover it ~1% of the time, prioritised rows always, and the rest of the batch stays uniform."""
+    replay = Replay(capacity_steps=10_000, seed=0)
+    for i in range(20):
+        low = make_episode(39, value=i)
+        low["reward"][1:] = 0.1
+        replay.add_episode(low)
+        if i == 10:
+            peak = make_episode(8, value=99)
+            peak["reward"][1:] = 0.1
+            peak["reward"][5] = 1.0
+            replay.add_episode(peak)
+    covers = lambda out: (out["reward"] == 1.0).any(axis=1)  # noqa: E731
+    uniform = covers(replay.sample_sequences(400, 8))
+    mixed = covers(replay.sample_sequences(400, 8, reward_priority=0.25, priority_quantile=1.0))
+    assert uniform.mean() < 0.05, uniform.mean()
+    assert mixed[:100].all() and mixed[100:].mean() < 0.05, mixed[100:].mean()
+    assert np.array_equal(replay.high_reward_frames(1.0), [11 * 40 + 5])  # the peak: after episodes 0-10
+
+
 def test_replay_save_load_round_trip(tmp_path):
     replay = Replay(capacity_steps=30, seed=3)
     for i in range(4):
@@ -818,7 +839,9 @@ def test_config_validation_names_the_field():
                          ("behavior.intrinsic_scale=-0.1", "intrinsic_scale must be >= 0"),
                          ("behavior.disagreement_target=embed", "disagreement_target must be 'stoch' or 'reward'"),
                          ("behavior.disagreement_models=1", "disagreement_models must be >= 2"),
-                         ("behavior.disagreement_units=0", "disagreement_units must be > 0")):
+                         ("behavior.disagreement_units=0", "disagreement_units must be > 0"),
+                         ("loop.replay_reward_priority=1.5", "replay_reward_priority must be in \\[0, 1\\]"),
+                         ("loop.replay_priority_quantile=-0.1", "replay_priority_quantile must be in \\[0, 1\\]")):
         with pytest.raises(ValueError, match=message):
             config_mod.apply_overrides(cfg, [bad])
     bad = cfg.to_dict()
@@ -855,10 +878,11 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(lengths=st.lists(st.integers(1, 12), min_size=1, max_size=5), seq_len=st.integers(1, 8),
-       batch=st.integers(1, 6), action_dim=st.sampled_from([2, 3]), capacity=st.integers(10, 60))
-def test_replay_sampling_properties(lengths, seq_len, batch, action_dim, capacity):
+       batch=st.integers(1, 6), action_dim=st.sampled_from([2, 3]), capacity=st.integers(10, 60),
+       priority=st.sampled_from([0.0, 0.5, 1.0]), quantile=st.sampled_from([0.5, 0.9, 1.0]))
+def test_replay_sampling_properties(lengths, seq_len, batch, action_dim, capacity, priority, quantile):
     replay = Replay(capacity_steps=capacity, seed=0)
     for i, n in enumerate(lengths):
         replay.add_episode(make_episode(n, action_dim=action_dim, terminal=i % 2 == 0, value=i))
@@ -868,8 +892,12 @@ def test_replay_sampling_properties(lengths, seq_len, batch, action_dim, capacit
         with pytest.raises(ValueError, match="seq_len"):
             replay.sample_sequences(batch, seq_len)
         return
-    out = replay.sample_sequences(batch, seq_len)
+    out = replay.sample_sequences(batch, seq_len, priority, quantile)
     assert out["image"].shape == (batch, seq_len, 64, 64, 3) and out["action"].shape == (batch, seq_len, action_dim)
+    # the prioritised rows (the first ones) each hold a frame at or above the quantile of the stored rewards
+    stored = np.concatenate([ep["reward"] for ep in replay.iter_episodes()])
+    num_high = round(batch * priority)
+    assert (out["reward"][:num_high].max(axis=1) >= np.quantile(stored, quantile)).all()
     for key in ("reward", "is_first", "is_last", "is_terminal"):
         assert out[key].shape == (batch, seq_len)
     # every frame after an is_last frame in a window starts a new episode

@@ -100,6 +100,25 @@ def test_compiled_smoke_run_trains_end_to_end(tmp_path):
     assert load_checkpoint(run_dir)["counters"] == counters
 
 
+def test_reward_priority_reaches_the_replay_sampler_and_is_refused_for_drqv2(tmp_path, monkeypatch):
+    """--set loop.replay_reward_priority: every world-model batch of the run is drawn with it (the real sampler,
+    wrapped to record its arguments), the run trains end to end; drqv2 samples transitions and refuses it."""
+    from simreal.models.replay import Replay
+
+    seen, sample = [], Replay.sample_sequences
+
+    def recording(self, batch, seq_len, reward_priority=0.0, priority_quantile=0.98):
+        seen.append((reward_priority, priority_quantile))
+        return sample(self, batch, seq_len, reward_priority, priority_quantile)
+
+    monkeypatch.setattr(Replay, "sample_sequences", recording)
+    overrides = ("loop.replay_reward_priority=0.5", "loop.replay_priority_quantile=0.9")
+    summary = run_train(smoke_args(tmp_path / "priority", set=overrides))
+    assert summary["counters"]["updates"] == len(seen) > 0 and set(seen) == {(0.5, 0.9)}
+    with pytest.raises(ValueError, match="replay_reward_priority: only daydreaming and dreamerv2"):
+        run_train(smoke_args(tmp_path / "drq", "drqv2", set=overrides[:1]))
+
+
 @pytest.mark.parametrize("native", [False, True])
 def test_bf16_on_a_cpu_without_native_bf16_warns(native, tmp_path, capsys, monkeypatch):
     """world_model.precision=bfloat16 trains either way; where torch reports neither AMX nor AVX512-BF16 the run

@@ -265,6 +265,13 @@ class LoopConfig:
     """Spectral exponent of the exploration noise of the training episodes (models/action_noise.py): 0 draws it
     white, fresh each step (the agents' own sampling, the papers'); beta > 0 draws each episode's noise as one
     sequence with power ~ 1/f^beta (1 pink, 2 red), same per-step std, correlated across steps (not in the paper)."""
+    replay_reward_priority: float = 0.0
+    """Fraction of each world-model batch's sequences drawn to contain a high-reward frame (Replay.sample_sequences;
+    daydreaming and dreamerv2): 0 samples uniformly (the paper); e.g. 0.25 makes a quarter of the sequences, and so
+    of the imagination starts, cover the states nearest the goal the replay holds (not in the paper)."""
+    replay_priority_quantile: float = 0.98
+    """The high-reward frames of replay_reward_priority: those whose reward is at least this quantile of the
+    replay's rewards (0.98: the top 2%; 1: only the highest reward seen)."""
 
     def __post_init__(self) -> None:
         _positive(self, "seq_len", "batch_size", "eval_every_episodes", "replay_capacity_steps",
@@ -277,6 +284,7 @@ class LoopConfig:
         if isinstance(beta, bool) or not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
             raise ValueError(f"LoopConfig.action_noise_beta must be a finite number >= 0 (0 white, 1 pink), "
                              f"got {self.action_noise_beta=}")
+        _unit_interval(self, "replay_reward_priority", "replay_priority_quantile")
 
 
 @dataclass

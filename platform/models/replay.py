@@ -94,7 +94,7 @@ class Replay:
         self._starts: list[int] = []  # global frame index of each episode's frame 0 in the concatenation
         self._num_steps = 0
         self._next_id = 0
-        self._valid_starts_cache: dict[int, np.ndarray] = {}
+        self._index_cache: dict[Any, np.ndarray] = {}  # index arrays derived from the contents; cleared on change
 
     # ----- contents ----------------------------------------------------------------------------------------------
     @property
@@ -141,7 +141,7 @@ class Replay:
 
     def _reindex(self) -> None:
         self._starts = list(np.cumsum([0] + [len(e["image"]) for e in self._episodes[:-1]]).tolist())
-        self._valid_starts_cache = {}
+        self._index_cache = {}
 
     def _window(self, start: int, length: int) -> dict[str, np.ndarray]:
         """Frames [start, start + length) of the concatenation of the stored episodes."""
@@ -160,13 +160,41 @@ class Replay:
         return {k: np.concatenate([p[k] for p in pieces]) for k in EPISODE_KEYS}
 
     # ----- sampling ----------------------------------------------------------------------------------------------
-    def sample_sequences(self, batch: int, seq_len: int) -> dict[str, np.ndarray]:
-        """``batch`` windows of ``seq_len`` frames, uniform over start frames: dict of (B, T, ...) arrays."""
+    def sample_sequences(self, batch: int, seq_len: int, reward_priority: float = 0.0,
+                         priority_quantile: float = 0.98) -> dict[str, np.ndarray]:
+        """``batch`` windows of ``seq_len`` frames: dict of (B, T, ...) arrays.
+
+        Windows start uniformly over start frames, except ``round(batch * reward_priority)`` of them (the first
+        rows), each drawn to contain one of the high-reward frames (:meth:`high_reward_frames`), the frame chosen
+        uniformly among those and its position in the window uniformly. The world model's heads regress on the
+        states they see, so a different state mix leaves what they fit unbiased (no importance weights); what
+        changes is how often the near-goal states are fitted and start imagined rollouts. 0 (the default, the
+        paper's uniform sampling) draws exactly the uniform stream.
+        """
         if self._num_steps < seq_len:
             raise ValueError(f"replay holds {self._num_steps} frames, fewer than seq_len={seq_len}")
-        starts = self.rng.integers(0, self._num_steps - seq_len + 1, size=batch)
+        last_start = self._num_steps - seq_len
+        num_high = int(round(batch * reward_priority))
+        starts = self.rng.integers(0, last_start + 1, size=batch - num_high)
+        if num_high:
+            high = self.high_reward_frames(priority_quantile)
+            frames = high[self.rng.integers(0, len(high), size=num_high)]
+            low = np.maximum(frames - seq_len + 1, 0)
+            high_start = np.minimum(frames, last_start)
+            starts = np.concatenate([low + self.rng.integers(0, high_start - low + 1), starts])
         windows = [self._window(int(s), seq_len) for s in starts]
         return {k: np.stack([w[k] for w in windows]) for k in EPISODE_KEYS}
+
+    def high_reward_frames(self, quantile: float) -> np.ndarray:
+        """Global indices of the stored frames whose reward is at least the ``quantile`` of all stored rewards
+        (never empty; cached until the contents change)."""
+        key = ("reward_quantile", quantile)
+        frames = self._index_cache.get(key)
+        if frames is None:
+            rewards = np.concatenate([e[KEY_REWARD] for e in self._episodes])
+            frames = np.flatnonzero(rewards >= np.quantile(rewards, quantile))
+            self._index_cache[key] = frames
+        return frames
 
     def sample_nstep(self, batch: int, n_step: int, discount: float) -> dict[str, np.ndarray]:
         """n-step transitions for DrQ-v2, never crossing an episode boundary.
@@ -177,11 +205,11 @@ class Replay:
         Returns image (B, H, W, 3), action (B, A) = a_s (stored at frame s+1),
         reward (B,), discount (B,), next_image (B, H, W, 3).
         """
-        valid = self._valid_starts_cache.get(n_step)
+        valid = self._index_cache.get(n_step)
         if valid is None:
             is_last = np.concatenate([e[KEY_IS_LAST] for e in self._episodes])
             valid = np.flatnonzero(~is_last)
-            self._valid_starts_cache[n_step] = valid
+            self._index_cache[n_step] = valid
         if len(valid) == 0:
             raise ValueError("replay holds no transitions")
         starts = valid[self.rng.integers(0, len(valid), size=batch)]

@@ -225,6 +225,9 @@ class Trainer:
                 and not cpu_has_native_bf16()):
             self.print("warning: world_model.precision='bfloat16' on a CPU without AMX or AVX512-BF16: bf16 matmuls "
                        "are emulated and slower than float32 here (see nets.cpu_has_native_bf16); float32 trains faster")
+        if agent_name == "drqv2" and cfg.loop.replay_reward_priority > 0:
+            raise ValueError("LoopConfig.replay_reward_priority: only daydreaming and dreamerv2 sample sequences, "
+                             f"got agent 'drqv2' with {cfg.loop.replay_reward_priority=}")
         self.replay = Replay(cfg.loop.replay_capacity_steps, seed=seed, action_dim=self.action_dim)
         self.resumed_from: int | None = None
         purge_step: int | None = None
@@ -299,7 +302,8 @@ class Trainer:
         if self.agent_name == "drqv2":
             return to_torch_batch(self.replay.sample_nstep(self.cfg.drq.batch_size, self.cfg.drq.n_step,
                                                            self.cfg.drq.discount), self.device)
-        return to_torch_batch(self.replay.sample_sequences(loop.batch_size, loop.seq_len), self.device)
+        return to_torch_batch(self.replay.sample_sequences(loop.batch_size, loop.seq_len, loop.replay_reward_priority,
+                                                           loop.replay_priority_quantile), self.device)
 
     def _update(self) -> None:
         metrics = self.agent.update(self._sample_batch())
