@@ -166,9 +166,9 @@ class Replay:
 
         Windows start uniformly over start frames, except ``round(batch * reward_priority)`` of them (the first
         rows), each drawn to contain one of the high-reward frames (:meth:`high_reward_frames`), the frame chosen
-        uniformly among those and its position in the window uniformly. The world model's heads regress on the
-        states they see, so a different state mix leaves what they fit unbiased (no importance weights); what
-        changes is how often the near-goal states are fitted and start imagined rollouts. 0 (the default, the
+        uniformly among those and its position in the window uniformly. The heads' targets (reward, next state
+        given state and action) do not depend on how often a state is drawn, so no importance weights; what
+        changes is how often the high-reward states are fitted and start imagined rollouts. 0 (the default, the
         paper's uniform sampling) draws exactly the uniform stream.
         """
         if self._num_steps < seq_len:
@@ -177,11 +177,10 @@ class Replay:
         num_high = int(round(batch * reward_priority))
         starts = self.rng.integers(0, last_start + 1, size=batch - num_high)
         if num_high:
-            high = self.high_reward_frames(priority_quantile)
-            frames = high[self.rng.integers(0, len(high), size=num_high)]
-            low = np.maximum(frames - seq_len + 1, 0)
-            high_start = np.minimum(frames, last_start)
-            starts = np.concatenate([low + self.rng.integers(0, high_start - low + 1), starts])
+            candidates = self.high_reward_frames(priority_quantile)
+            frames = candidates[self.rng.integers(0, len(candidates), size=num_high)]
+            earliest, latest = np.maximum(frames - seq_len + 1, 0), np.minimum(frames, last_start)
+            starts = np.concatenate([earliest + self.rng.integers(0, latest - earliest + 1), starts])
         windows = [self._window(int(s), seq_len) for s in starts]
         return {k: np.stack([w[k] for w in windows]) for k in EPISODE_KEYS}
 
