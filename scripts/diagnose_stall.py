@@ -10,7 +10,11 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
 
 1. **Replay coverage.** The EE-goal distance of every replay frame, recovered from its reward by inverting
    eq. (11) (Reach only: the reward is a function of that distance alone): the share of frames within 2, 4 and
-   6 cm of the goal, and the number inside the 7 mm success radius (reward 1).
+   6 cm of the goal, and the number inside the 7 mm success radius (reward 1); then the frames that
+   reward-prioritised replay (``loop.replay_reward_priority``) draws its rows around, those at or above the run's
+   ``loop.replay_priority_quantile`` of the stored rewards (``Replay.high_reward_frames``, the sampler's own
+   pool): how many, their distance range and how many lie inside the radius. A pool with none inside it cannot
+   show the heads the goal, whatever the priority.
 2. **Reward head and critic by distance band**, on the datasets' posterior states: the true reward, the reward
    head's prediction (eq. (4)) and the critic's value (eq. (7a)). A head that learned the reward where the agent
    never went has the true slope toward the goal; a stalled one is flat there.
@@ -56,6 +60,7 @@ from simreal.models.evaluate import load_agent  # noqa: E402
 from simreal.models.explore import Disagreement, ensemble_targets  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
+from simreal.models.config import LoopConfig  # noqa: E402
 from simreal.models.train import to_torch_batch  # noqa: E402
 from simreal.tasks import OUT_OF_AREA_REWARD, REACH, REWARD_THRESHOLD_M  # noqa: E402
 
@@ -78,6 +83,18 @@ def replay_coverage(replay: Replay) -> None:
     shares = ", ".join(f"< {100 * r:.0f} cm {np.mean(d < r):.2%}" for r in (0.02, 0.04, 0.06))
     print(f"replay: {len(d)} frames in {replay.num_episodes} episodes; EE-goal distance {shares}; "
           f"inside the {1000 * REWARD_THRESHOLD_M:.0f} mm radius: {int(np.sum(rewards >= 1.0))} frames")
+
+
+def priority_pool(replay: Replay, quantile: float, priority: float) -> None:
+    """The frames reward-prioritised replay draws around: ``Replay.high_reward_frames(quantile)``, by the sampler's
+    own global frame index (every stored frame's reward, the episodes' first included, as the sampler counts)."""
+    rewards = np.concatenate([ep[C.KEY_REWARD] for ep in replay.iter_episodes()])
+    pool = rewards[replay.high_reward_frames(quantile)]
+    d = eq11_distance(pool, REACH.area_diagonal_m)
+    d = d[np.isfinite(d)]
+    span = f"EE-goal distance {1000 * d.min():.0f}-{1000 * d.max():.0f} mm" if len(d) else "EE-goal distance n/a"
+    print(f"reward-prioritised pool ({quantile:g}-quantile; this run's priority {priority:g}): {len(pool)} frames "
+          f"with reward >= {pool.min():.3f}, {span}; inside the radius: {int(np.sum(pool >= 1.0))} frames")
 
 
 @torch.no_grad()
@@ -337,6 +354,8 @@ def main() -> None:
     replay = Replay.load(args.run_dir / REPLAY_DIR, ckpt["replay"], agent.action_dim)
     print("\n## 1. replay coverage")
     replay_coverage(replay)
+    priority_pool(replay, cfg["loop"].get("replay_priority_quantile", LoopConfig.replay_priority_quantile),
+                  cfg["loop"].get("replay_reward_priority", LoopConfig.replay_reward_priority))
     print("\n## 2. reward head and critic by EE-goal distance (posterior states of the datasets)")
     states = dataset_states(agent, args.datasets)
     value_by_distance(states)

@@ -270,6 +270,17 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert f"units, 4000 steps on {frames} replay states" in diag.split("## 6.")[1].split("## 7.")[0]
     assert f"units, 4000 steps on {frames} replay states" in diag.split("## 7.")[1]
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
+    # the reward-prioritised pool, recomputed from the replay's episode files (the smoke run's priority is 0)
+    from simreal.models.checkpoint import REPLAY_DIR
+
+    rewards = np.concatenate([np.load(p)[C.KEY_REWARD] for p in sorted((run_dir / REPLAY_DIR).glob("ep_*.npz"))])
+    in_pool = rewards >= np.quantile(rewards, 0.98)
+    pool = re.search(r"reward-prioritised pool \(0\.98-quantile; this run's priority 0\): (\d+) frames with reward "
+                     r">= (-?[\d.]+), EE-goal distance (\d+)-(\d+) mm; inside the radius: (\d+) frames", diag)
+    assert pool is not None, diag.split("## 2.")[0]
+    assert int(pool.group(1)) == int(in_pool.sum()) < len(rewards)
+    assert float(pool.group(2)) == pytest.approx(rewards[in_pool].min(), abs=5e-4)
+    assert int(pool.group(5)) == int(np.sum(rewards >= 1.0))
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
     for argv, message in ((["--ensemble-priors"], "--ensemble-priors: expected at least one argument"),
                           (["--ensemble-priors", "1", "-1"], "--ensemble-priors: expected finite prior weights >= 0, got -1"),
