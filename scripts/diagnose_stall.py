@@ -338,6 +338,8 @@ def main() -> None:
     ap.add_argument("--reward-ensemble", action="store_true", help="section 6 (trains a fresh ensemble if the run has none)")
     ap.add_argument("--ensemble-priors", type=float, nargs="+", default=[], metavar="BETA",
                     help="section 7: fresh reward ensembles with randomised prior functions of these weights")
+    ap.add_argument("--ensemble-steps", type=int, default=4000, metavar="N",
+                    help="Adam steps for each fresh ensemble of sections 6 and 7 (minibatches of 1024 frames)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
@@ -345,6 +347,8 @@ def main() -> None:
         ap.error(f"--ensemble-priors: expected finite prior weights >= 0, got {bad_betas[0]:g}")
     if args.threads < 1:
         ap.error(f"--threads: expected at least 1, got {args.threads}")
+    if args.ensemble_steps < 1:
+        ap.error(f"--ensemble-steps: expected at least 1, got {args.ensemble_steps}")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     agent, ckpt = load_agent(args.run_dir)
@@ -371,10 +375,10 @@ def main() -> None:
                                                                  cfg["loop"]["seq_len"], batches=120, seed=0))
     if args.reward_ensemble:
         print("\n## 6. an ensemble of reward heads by EE-goal distance (posterior states of the datasets)")
-        reward_ensemble_by_distance(agent, states, replay_states)
+        reward_ensemble_by_distance(agent, states, replay_states, args.ensemble_steps)
     if args.ensemble_priors:
         print("\n## 7. reward ensembles with randomised prior functions, fit to the replay (posterior states of the datasets)")
-        prior_ensembles_by_distance(agent, states, replay_states, args.ensemble_priors)
+        prior_ensembles_by_distance(agent, states, replay_states, args.ensemble_priors, args.ensemble_steps)
 
 
 if __name__ == "__main__":
