@@ -102,6 +102,42 @@ def print_table(runs: list[pathlib.Path], labels: list[str], args: argparse.Name
               f"{med(s['median_after'])} | {med(s['median_window'])} ({s['window_evals']}) |")
 
 
+def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespace, width_in: float = 11.0):
+    """The two panels (return against env steps and against training minutes) and one legend below both, in as
+    many columns (3 at most) as fit the figure's width: long labels that would run off its edges take fewer."""
+    fig, axes = plt.subplots(1, 2, figsize=(width_in, 4))
+    for i, (run_dir, name) in enumerate(zip(run_dirs, labels)):
+        evals, train, _ = read_run(run_dir, args.pause_s)
+        # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
+        color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
+        for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
+            conv = (lambda r: r["step"]) if key == "step" else (lambda r: r["minutes"])
+            ax.plot([conv(r) for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
+            ax.plot([conv(r) for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
+                    label=name)
+    for ax, label in ((axes[0], "env steps"), (axes[1], "minutes of training (wall clock)")):
+        if args.random_return is not None:
+            ax.axhline(args.random_return, color="gray", ls="--", label="random policy")
+        ax.axhline(args.target, color="green", ls=":", label=f"target {args.target:g}")
+        ax.set_xlabel(label)
+        ax.set_ylabel("return")
+        ax.grid(alpha=0.3)
+    fig.suptitle("DayDreaming, cpu preset, simreal/Reach-sim-v0 (lines: eval, mean of 3 episodes; dots: train episodes)",
+                 fontsize=10)
+    # One legend below both panels, so that it hides no curve however many runs there are.
+    handles, names = axes[0].get_legend_handles_labels()
+    renderer = fig.canvas.get_renderer()
+    for columns in (3, 2, 1):
+        legend = fig.legend(handles, names, loc="lower center", ncol=columns, fontsize=7, frameon=False)
+        if columns == 1 or legend.get_window_extent(renderer).width <= fig.bbox.width:
+            break
+        legend.remove()
+    legend_in = 0.16 * -(-len(names) // columns)  # inches of legend: 0.16 per row
+    fig.set_size_inches(width_in, 4 + legend_in)
+    fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.02, 1, 1))
+    return fig
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", type=pathlib.Path, nargs="+",
@@ -128,32 +164,7 @@ def main() -> None:
     if out is None:
         print_table(run_dirs, labels, args)
         return
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (run_dir, name) in enumerate(zip(run_dirs, labels)):
-        evals, train, _ = read_run(run_dir, args.pause_s)
-        # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
-        color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
-        for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
-            conv = (lambda r: r["step"]) if key == "step" else (lambda r: r["minutes"])
-            ax.plot([conv(r) for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
-            ax.plot([conv(r) for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
-                    label=name)
-    for ax, label in ((axes[0], "env steps"), (axes[1], "minutes of training (wall clock)")):
-        if args.random_return is not None:
-            ax.axhline(args.random_return, color="gray", ls="--", label="random policy")
-        ax.axhline(args.target, color="green", ls=":", label=f"target {args.target:g}")
-        ax.set_xlabel(label)
-        ax.set_ylabel("return")
-        ax.grid(alpha=0.3)
-    # One legend below both panels, so that it hides no curve however many runs there are.
-    handles, names = axes[0].get_legend_handles_labels()
-    columns = 3
-    fig.legend(handles, names, loc="lower center", ncol=columns, fontsize=7, frameon=False)
-    fig.suptitle("DayDreaming, cpu preset, simreal/Reach-sim-v0 (lines: eval, mean of 3 episodes; dots: train episodes)",
-                 fontsize=10)
-    legend_in = 0.16 * -(-len(names) // columns)  # inches of legend: 0.16 per row
-    fig.set_size_inches(11, 4 + legend_in)
-    fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.02, 1, 1))
+    fig = draw(run_dirs, labels, args)
     fig.savefig(out, dpi=100)
     print(f"wrote {out}")
 

@@ -57,6 +57,36 @@ def _write_metrics(path: pathlib.Path, evals: list[tuple[float, float, int]], la
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
+def test_learning_curve_legend_stays_inside_the_figure_for_long_labels(tmp_path):
+    """The legend below the panels keeps 3 columns for short labels and takes fewer when long labels (the study's
+    56-run figure) would run off the figure's edges; drawn for real (Agg), its extent is checked against the
+    figure's, its rows against the height the figure grew by (0.16 in a row), and the saved PNG is the figure's
+    size."""
+    import argparse
+
+    import matplotlib.image
+
+    plot = load_script("plot_learning_curve")
+    run = tmp_path / "run.metrics.jsonl"
+    _write_metrics(run, [(5, 100.0, 1000), (25, 149.0, 2600)], last_updates=2700)
+    args = argparse.Namespace(pause_s=300.0, random_return=72.6, target=150.0)
+    for label, runs, rows in (("run 1", 6, 3),  # 8 names (with the random and target lines) in 3 columns
+                              ("cpu defaults + pink noise + reward-prioritised replay, seed 3, slower AMD EPYC, 1 thread",
+                               12, 7)):  # 14 names that would run off the edges in 3 columns (5 rows) take 2
+        labels = [f"{label} #{i}" for i in range(runs)]
+        fig = plot.draw([run] * runs, labels, args)
+        fig.canvas.draw()
+        legend = fig.legends[0]
+        box = legend.get_window_extent()
+        assert round((fig.get_size_inches()[1] - 4) / 0.16) == rows, (label, fig.get_size_inches())
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.width and 0 <= box.y0, (label, box, fig.bbox)
+        out = tmp_path / f"{runs}.png"
+        fig.savefig(out, dpi=100)
+        height, width = matplotlib.image.imread(out).shape[:2]
+        assert (width, height) == (round(fig.bbox.width), round(fig.bbox.height))
+        plot.plt.close(fig)
+
+
 def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update_window(tmp_path, capsys, monkeypatch):
     """--table on two runs of different speed: the first evaluation at the target, the best, how many reach it,
     the median after 30 min of training (the pause left out) and over 2,500 updates to the fewer of the two runs'
@@ -291,3 +321,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert), *argv],
                              capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr and bad.stdout == "", (argv, bad.stderr)
+    # the default the study's diagnoses used (4000 steps each) is the one --help reports and main() parses
+    usage = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), "--help"],
+                           capture_output=True, text=True, check=True).stdout
+    assert "default 4000, the figure of every diagnosis in studies/learning" in " ".join(usage.split())
