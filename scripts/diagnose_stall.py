@@ -339,7 +339,8 @@ def main() -> None:
     ap.add_argument("--ensemble-priors", type=float, nargs="+", default=[], metavar="BETA",
                     help="section 7: fresh reward ensembles with randomised prior functions of these weights")
     ap.add_argument("--ensemble-steps", type=int, default=4000, metavar="N",
-                    help="Adam steps for each fresh ensemble of sections 6 and 7 (minibatches of 1024 frames; default %(default)s, the figure of every diagnosis in studies/learning)")
+                    help="Adam steps for each fresh ensemble of sections 6 and 7 (minibatches of 1024 frames; "
+                         "default %(default)s, the figure of every diagnosis in studies/learning)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
