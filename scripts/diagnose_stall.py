@@ -188,7 +188,7 @@ def print_ensemble_by_distance(ens: Disagreement, states: dict[str, np.ndarray])
 
 
 def reward_ensemble_by_distance(agent, states: dict[str, np.ndarray],
-                                replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], steps: int = 4000) -> None:
+                                replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], steps: int) -> None:
     """The spread of an ensemble of reward heads (models/explore.py, disagreement_target='reward') by distance
     band: the run's own ensemble if it trained one, else a fresh one with the run's BehaviorConfig sizes, fit
     (``steps`` Adam steps, minibatches of 1024 frames) to ``replay_states()`` (see :func:`replay_reward_states`).
@@ -208,7 +208,7 @@ def reward_ensemble_by_distance(agent, states: dict[str, np.ndarray],
 
 def prior_ensembles_by_distance(agent, states: dict[str, np.ndarray],
                                 replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], betas: list[float],
-                                steps: int = 4000) -> None:
+                                steps: int) -> None:
     """For each beta, a fresh :class:`PriorEnsemble` (the run's BehaviorConfig sizes) fit to ``replay_states()``,
     the same states as section 6's fresh ensemble: does a prior keep the spread up at the goal the replay has not
     reached?"""
