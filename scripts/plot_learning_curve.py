@@ -2,6 +2,7 @@
 
     python3 scripts/plot_learning_curve.py RUN [RUN ...] OUT.png [--random-return R]
     python3 scripts/plot_learning_curve.py RUN [RUN ...] --table [--from-updates 2500] [--after-min 30]
+    (either form: [--until-min 60] reads only each run's first 60 minutes of training)
 
 Each RUN is a run dir (its metrics.jsonl, written by ``simreal train``) or a metrics file itself, e.g. the
 ``studies/learning/*.metrics.jsonl`` kept from runs whose dirs are gone. Draws eval/return
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import statistics
 
@@ -51,9 +53,11 @@ def metrics_file(run: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def read_run(run: pathlib.Path, pause_s: float) -> tuple[list[dict], list[dict], int]:
+def read_run(run: pathlib.Path, pause_s: float,
+             until_min: float | None = None) -> tuple[list[dict], list[dict], int]:
     """RUN's evaluation rows and training-episode rows (prefill left out), each with its ``minutes`` of training,
-    and the most updates any of its metrics records."""
+    and the most updates any of its metrics records; with ``until_min``, only the rows of its first ``until_min``
+    minutes of training (a run resumed for a second hour read as it stood after the first)."""
     metrics = metrics_file(run)
     rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if "time_s" in r]
@@ -61,6 +65,8 @@ def read_run(run: pathlib.Path, pause_s: float) -> tuple[list[dict], list[dict],
         raise SystemExit(f"{metrics}: no metrics yet")
     for r, minutes in zip(rows, training_minutes([r["time_s"] for r in rows], pause_s)):
         r["minutes"] = minutes
+    if until_min is not None:
+        rows = [r for r in rows if r["minutes"] <= until_min]
     evals = [r for r in rows if "eval/return" in r]
     train = [r for r in rows if "episode/return" in r and not r.get("episode/prefill")]
     return evals, train, max((r.get("updates", 0) for r in rows), default=0)
@@ -87,7 +93,7 @@ def _at(row: dict | None) -> str:
 
 
 def print_table(runs: list[pathlib.Path], labels: list[str], args: argparse.Namespace) -> None:
-    loaded, last_updates = zip(*(read_run(run, args.pause_s)[::2] for run in runs))
+    loaded, last_updates = zip(*(read_run(run, args.pause_s, args.until_min)[::2] for run in runs))
     window = (int(args.from_updates), min(last_updates))
     if window[0] > window[1]:
         raise SystemExit(f"--from-updates {window[0]}: expected at most the fewest updates of any run "
@@ -107,7 +113,7 @@ def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespa
     many columns (3 at most) as fit the figure's width: long labels that would run off its edges take fewer."""
     fig, axes = plt.subplots(1, 2, figsize=(width_in, 4))
     for i, (run_dir, name) in enumerate(zip(run_dirs, labels)):
-        evals, train, _ = read_run(run_dir, args.pause_s)
+        evals, train, _ = read_run(run_dir, args.pause_s, args.until_min)
         # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
         color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
         for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
@@ -132,9 +138,12 @@ def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespa
         if columns == 1 or legend.get_window_extent(renderer).width <= fig.bbox.width:
             break
         legend.remove()
-    legend_in = 0.16 * -(-len(names) // columns)  # inches of legend: 0.16 per row
+    # The figure grows by the legend's own height (its font is in points, so its inches do not change with the
+    # figure's size) and a 0.1 in margin, rounded up to 0.01 in (a whole pixel at the 100 dpi it is saved at); the
+    # panels keep their 4 in above it.
+    legend_in = math.ceil(100 * (legend.get_window_extent(renderer).height / fig.dpi + 0.1)) / 100
     fig.set_size_inches(width_in, 4 + legend_in)
-    fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.02, 1, 1))
+    fig.tight_layout(rect=(0, legend_in / (4 + legend_in), 1, 1))
     return fig
 
 
@@ -147,6 +156,8 @@ def main() -> None:
     parser.add_argument("--labels", nargs="*", default=None, help="one label per run (default: the run dirs)")
     parser.add_argument("--pause-s", type=float, default=300.0,
                         help="gaps between metrics longer than this (a stopped and resumed run) leave the time axis")
+    parser.add_argument("--until-min", type=float, default=None,
+                        help="only each run's first UNTIL_MIN minutes of training (compare runs of different length)")
     parser.add_argument("--table", action="store_true", help="print the runs' summary table instead of plotting")
     parser.add_argument("--after-min", type=float, default=30.0, help="--table: median of the evaluations after this")
     parser.add_argument("--from-updates", type=int, default=2500,
@@ -158,6 +169,8 @@ def main() -> None:
         raise SystemExit("expected RUN [RUN ...] OUT.png (or RUN [RUN ...] --table)")
     else:
         run_dirs, out = args.paths[:-1], args.paths[-1]
+    if args.until_min is not None and not args.until_min > 0:
+        raise SystemExit(f"--until-min: expected minutes > 0, got {args.until_min}")
     labels = args.labels or [str(d) for d in run_dirs]
     if len(labels) != len(run_dirs):
         raise SystemExit(f"--labels: expected {len(run_dirs)} labels, got {len(labels)}")

@@ -60,8 +60,9 @@ def _write_metrics(path: pathlib.Path, evals: list[tuple[float, float, int]], la
 def test_learning_curve_legend_stays_inside_the_figure_for_long_labels(tmp_path):
     """The legend below the panels keeps 3 columns for short labels and takes fewer when long labels (the study's
     56-run figure) would run off the figure's edges; drawn for real (Agg), its extent is checked against the
-    figure's, its rows against the height the figure grew by (0.16 in a row), and the saved PNG is the figure's
-    size."""
+    figure's edges, its rows against its height, its top against the panels' x labels (below them, with no more
+    than 0.3 in of white between however many rows: a legend of 29 rows had 0.48 in when the figure grew by 0.16 in
+    a row), and the saved PNG is the figure's size."""
     import argparse
 
     import matplotlib.image
@@ -69,17 +70,22 @@ def test_learning_curve_legend_stays_inside_the_figure_for_long_labels(tmp_path)
     plot = load_script("plot_learning_curve")
     run = tmp_path / "run.metrics.jsonl"
     _write_metrics(run, [(5, 100.0, 1000), (25, 149.0, 2600)], last_updates=2700)
-    args = argparse.Namespace(pause_s=300.0, random_return=72.6, target=150.0)
+    args = argparse.Namespace(pause_s=300.0, random_return=72.6, target=150.0, until_min=None)
     for label, runs, rows in (("run 1", 6, 3),  # 8 names (with the random and target lines) in 3 columns
                               ("cpu defaults + pink noise + reward-prioritised replay, seed 3, slower AMD EPYC, 1 thread",
-                               12, 7)):  # 14 names that would run off the edges in 3 columns (5 rows) take 2
+                               12, 7),  # 14 names that would run off the edges in 3 columns (5 rows) take 2
+                              ("cpu defaults + pink noise + reward-prioritised replay, seed 3, slower AMD EPYC, 1 thread",
+                               56, 29)):  # the study's 56-run figure: 58 names in 2 columns
         labels = [f"{label} #{i}" for i in range(runs)]
         fig = plot.draw([run] * runs, labels, args)
         fig.canvas.draw()
         legend = fig.legends[0]
         box = legend.get_window_extent()
-        assert round((fig.get_size_inches()[1] - 4) / 0.16) == rows, (label, fig.get_size_inches())
+        row_px = 7 * fig.dpi / 72  # a row is its 7-point text and half a line's spacing high (1.5x), plus the pads
+        assert 1.3 * rows * row_px < box.height < 1.9 * rows * row_px, (label, box.height, rows)
         assert 0 <= box.x0 and box.x1 <= fig.bbox.width and 0 <= box.y0, (label, box, fig.bbox)
+        panels_y0 = min(ax.get_tightbbox().y0 for ax in fig.axes)  # the bottom of the lower x label
+        assert box.y1 <= panels_y0 <= box.y1 + 0.3 * fig.dpi, (label, box.y1, panels_y0)
         out = tmp_path / f"{runs}.png"
         fig.savefig(out, dpi=100)
         height, width = matplotlib.image.imread(out).shape[:2]
@@ -122,6 +128,18 @@ def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update
                                       "4500"])
     with pytest.raises(SystemExit, match="--from-updates 4500: expected at most the fewest updates of any run "
                                          r"\(4000, .*slow\)"):
+        plot.main()
+    # --until-min 30: the fast run as it stood after 30 minutes of training: the evaluations at 5 and 24 min, and
+    # the most updates of those minutes are the 2,600 of the one at 24 (the next row, 5 s before minute 34, is out).
+    evals, train, last = plot.read_run(fast, pause_s=300.0, until_min=30.0)
+    assert [r["eval/return"] for r in evals] == [100.0, 149.0] and len(train) == 2 and last == 2600
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), "--table", "--until-min", "30",
+                                      "--from-updates", "500", "--labels", "fast"])
+    plot.main()
+    assert capsys.readouterr().out.splitlines()[2] == ("| fast | 2 | 2,600 | 149.0 at 24.0 min, 2,600 updates "
+                                                       "| never | 0 | – | 124.5 (2) |")
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), "--table", "--until-min", "0"])
+    with pytest.raises(SystemExit, match="--until-min: expected minutes > 0, got 0.0"):
         plot.main()
     monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(tmp_path / "missing"), "--table"])
     with pytest.raises(SystemExit, match="missing: expected a simreal train run dir with metrics.jsonl"):
