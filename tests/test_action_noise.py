@@ -18,7 +18,7 @@ from simreal.models import TrainArgs, load_policy, run_train
 from simreal.models.action_noise import EpisodeNoise, colored_noise
 from simreal.models.agents import make_agent
 from simreal.models.config import apply_overrides, get_preset
-from simreal.models.train import episode_horizon
+from simreal.models.train import Trainer, env_factory, episode_horizon, noise_horizon
 from simreal.constants import OBS_IMAGE
 
 torch.set_num_threads(1)
@@ -74,6 +74,15 @@ def test_config_refuses_a_bad_action_noise_beta(value):
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize("value", ["0", "-5", "1.5", "true"])
+def test_config_refuses_a_bad_action_noise_steps(value):
+    with pytest.raises(ValueError, match="LoopConfig.action_noise_steps must be a whole number of steps >= 1 or None") as err:
+        apply_overrides(get_preset("smoke"), [f"loop.action_noise_steps={value}"])
+    assert "\n" not in str(err.value)
+    assert apply_overrides(get_preset("smoke"), ["loop.action_noise_steps=1000"]).loop.action_noise_steps == 1000
+    assert apply_overrides(get_preset("smoke"), ["loop.action_noise_steps=none"]).loop.action_noise_steps is None
+
+
 def test_episode_noise_steps_through_one_sequence_per_episode():
     torch.manual_seed(5)
     noise = EpisodeNoise(1.0, horizon=4, dims=3)
@@ -119,6 +128,21 @@ def test_episode_noise_sequences_are_as_long_as_the_env_truncates():
     assert episode_horizon(gym.make("simreal/Reach-sim-v0")) == 200
     assert episode_horizon(gym.make("simreal/Reach-sim-v0", max_episode_steps=37)) == 37
     assert episode_horizon(gym.make("simreal/Reach-sim-v0", max_episode_steps=500)) == 200
+
+
+def test_noise_sequences_take_loop_action_noise_steps_or_the_episode_length(tmp_path):
+    """``loop.action_noise_steps`` sets the sequence length the training loop draws (run 44's 1,000 steps for
+    200-step Reach episodes); unset, it is the env's episode length."""
+    env = gym.make("simreal/Reach-sim-v0")
+    assert noise_horizon(env, None) == episode_horizon(env) == 200 and noise_horizon(env, 1000) == 1000
+    env.close()
+    make = env_factory("simreal/Reach-sim-v0")
+    for steps, horizon in ((None, 200), (1000, 1000)):
+        cfg = apply_overrides(get_preset("smoke"), ["loop.action_noise_beta=1", f"loop.action_noise_steps={steps}"])
+        trainer = Trainer(cfg, "daydreaming", make, make, tmp_path / f"run{steps}", seed=0, progress=False,
+                          print_fn=lambda _: None)
+        assert trainer.episode_noise is not None and trainer.episode_noise.horizon == horizon
+        trainer.env.close()
 
 
 def _mean_step_change(run_dir: Path, prefill: int) -> float:
@@ -197,3 +221,22 @@ def test_loaded_policy_explores_with_the_checkpoints_noise(smoke_runs):
     with pytest.raises(RuntimeError, match="call check_env"):
         unchecked(obs)
     assert load_policy(red_dir, explore=False)(obs).shape == (3,)  # acting with the mean needs no noise
+
+
+def test_loaded_policy_draws_sequences_of_the_checkpoints_action_noise_steps(tmp_path, smoke_runs):
+    """A checkpoint whose config sets ``loop.action_noise_steps=1000`` (the red smoke run's, with that one field
+    changed) explores with the first steps of one 1,000-step sequence per episode, not a 200-step one."""
+    red_dir = smoke_runs[2.0][0]
+    latest = json.loads((red_dir / "checkpoints" / "latest.json").read_text())["file"]
+    ckpt = torch.load(red_dir / "checkpoints" / latest, map_location="cpu", weights_only=True)
+    assert ckpt["config"]["loop"]["action_noise_steps"] is None
+    ckpt["config"]["loop"]["action_noise_steps"] = 1000
+    torch.save(ckpt, tmp_path / "long_noise.pt")
+    first, _ = _loaded_draws(tmp_path / "long_noise.pt", steps=30)  # may leave the area in a step or two
+    torch.manual_seed(7)
+    expected = colored_noise(2.0, 1000, 3)
+    torch.manual_seed(7)
+    episode_long = colored_noise(2.0, 200, 3)  # what the same draws would give as an episode-length sequence
+    n = len(first)
+    torch.testing.assert_close(torch.stack(first), expected[:n], rtol=0, atol=0)
+    assert not torch.allclose(expected[:n], episode_long[:n])

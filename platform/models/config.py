@@ -265,6 +265,11 @@ class LoopConfig:
     """Spectral exponent of the exploration noise of the training episodes (models/action_noise.py): 0 draws it
     white, fresh each step (the agents' own sampling, the papers'); beta > 0 draws each episode's noise as one
     sequence with power ~ 1/f^beta (1 pink, 2 red), same per-step std, correlated across steps (not in the paper)."""
+    action_noise_steps: int | None = None
+    """Length in steps of each episode's noise sequence (action_noise_beta > 0), of which the episode uses its first
+    steps: None makes it the episode's length, so its slowest component is one cycle per episode; a longer one puts
+    power into drifts slower than the episode (studies/learning's run 44 drew 1,000 steps for 200-step Reach
+    episodes; not in the paper)."""
     replay_reward_priority: float = 0.0
     """Fraction of each world-model batch's sequences drawn to contain a high-reward frame (Replay.sample_sequences;
     daydreaming and dreamerv2): 0 samples uniformly (the paper); e.g. 0.25 makes a quarter of the sequences, and so
@@ -284,6 +289,10 @@ class LoopConfig:
         if isinstance(beta, bool) or not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
             raise ValueError(f"LoopConfig.action_noise_beta must be a finite number >= 0 (0 white, 1 pink), "
                              f"got {self.action_noise_beta=}")
+        steps = self.action_noise_steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+            raise ValueError(f"LoopConfig.action_noise_steps must be a whole number of steps >= 1 or None (the "
+                             f"episode's length), got {self.action_noise_steps=}")
         _unit_interval(self, "replay_reward_priority", "replay_priority_quantile")
 
 

@@ -33,7 +33,7 @@ from .agents import make_agent
 from .checkpoint import atomic_write_text, check_same_camera, env_camera, find_checkpoint, run_dir_of
 from .config import Config
 from .rollout import EpisodeStats, episode_seed, run_episode
-from .train import env_factory, episode_horizon
+from .train import env_factory, noise_horizon
 
 
 @dataclass
@@ -87,15 +87,17 @@ class LoadedPolicy:
     Call :meth:`reset` at the start of every episode (the first call after it
     marks the observation as is_first). ``explore=False`` acts with the policy's mean; ``explore=True`` samples as
     the checkpoint's training episodes did: white draws, or, for a run trained with ``loop.action_noise_beta`` > 0,
-    one colored-noise sequence per episode (models/action_noise.py), as long as the env's episode, which
-    :meth:`check_env` reads from the env (so it must come first).
+    one colored-noise sequence per episode (models/action_noise.py), as long as the run's
+    ``loop.action_noise_steps`` or, by default, the env's episode, which :meth:`check_env` reads from the env (so it
+    must come first).
     """
 
     def __init__(self, agent: Agent, explore: bool = False, description: str = "",
-                 trained_camera: dict[str, Any] | None = None, action_noise_beta: float = 0.0):
+                 trained_camera: dict[str, Any] | None = None, action_noise_beta: float = 0.0,
+                 action_noise_steps: int | None = None):
         self.agent, self.explore, self.description = agent, explore, description
         self.trained_camera = trained_camera
-        self.action_noise_beta = action_noise_beta
+        self.action_noise_beta, self.action_noise_steps = action_noise_beta, action_noise_steps
         self._noise: EpisodeNoise | None = None
         self._state: Any = None
         self._first = True
@@ -105,7 +107,8 @@ class LoadedPolicy:
         with colored exploration noise, size its sequences to ``env``'s episodes."""
         check_same_camera(self.trained_camera, env_camera(env), f"checkpoint {self.description}", env_id)
         if self.explore and self.action_noise_beta > 0:
-            self._noise = EpisodeNoise(self.action_noise_beta, episode_horizon(env), int(env.action_space.shape[0]))
+            self._noise = EpisodeNoise(self.action_noise_beta, noise_horizon(env, self.action_noise_steps),
+                                       int(env.action_space.shape[0]))
 
     def reset(self) -> None:
         self._state, self._first = None, True
@@ -126,9 +129,10 @@ class LoadedPolicy:
 def load_policy(checkpoint_dir: Path, explore: bool = False) -> LoadedPolicy:
     """The policy of the checkpoint in ``checkpoint_dir`` (run dir or .pt), for ``simreal collect --policy``."""
     agent, ckpt = load_agent(Path(checkpoint_dir))
+    loop = Config.from_dict(ckpt["config"]).loop
     return LoadedPolicy(agent, explore, description=f"{ckpt['agent']}:{ckpt['_file']}",
                         trained_camera=ckpt.get("meta", {}).get("camera"),
-                        action_noise_beta=Config.from_dict(ckpt["config"]).loop.action_noise_beta)
+                        action_noise_beta=loop.action_noise_beta, action_noise_steps=loop.action_noise_steps)
 
 
 def _bootstrap_ci(values: np.ndarray, seed: int, n_boot: int = 2000) -> tuple[float, float]:

@@ -128,6 +128,12 @@ def episode_horizon(env: gym.Env, default: int = 1000) -> int:
     return min(limits, default=default)
 
 
+def noise_horizon(env: gym.Env, action_noise_steps: int | None) -> int:
+    """Length of each episode's colored-noise sequence: ``action_noise_steps`` (LoopConfig) if set, else the steps
+    after which ``env`` truncates an episode (:func:`episode_horizon`)."""
+    return action_noise_steps if action_noise_steps is not None else episode_horizon(env)
+
+
 def to_torch_batch(batch: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     """numpy replay batch -> torch tensors on ``device`` (on the CPU, no copies where the dtype already matches)."""
     return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
@@ -216,7 +222,8 @@ class Trainer:
         # Correlated exploration noise (LoopConfig.action_noise_beta > 0): one sequence per training episode.
         self.episode_noise: EpisodeNoise | None = None
         if cfg.loop.action_noise_beta > 0:
-            self.episode_noise = EpisodeNoise(cfg.loop.action_noise_beta, episode_horizon(self.env), self.action_dim)
+            self.episode_noise = EpisodeNoise(cfg.loop.action_noise_beta,
+                                              noise_horizon(self.env, cfg.loop.action_noise_steps), self.action_dim)
         self.counters = {"env_steps": 0, "prefill_episodes": 0, "pretrain_updates": 0, "train_episodes": 0,
                          "updates": 0}
         seed_everything(seed)
