@@ -117,9 +117,8 @@ def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespa
         # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 runs apart.
         color = f"C{i}" if len(run_dirs) <= 10 else plt.get_cmap("tab20")(i % 20)
         for ax, key in ((axes[0], "step"), (axes[1], "minutes")):
-            conv = (lambda r: r["step"]) if key == "step" else (lambda r: r["minutes"])
-            ax.plot([conv(r) for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
-            ax.plot([conv(r) for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
+            ax.plot([r[key] for r in train], [r["episode/return"] for r in train], ".", color=color, alpha=0.25)
+            ax.plot([r[key] for r in evals], [r["eval/return"] for r in evals], "o-", color=color, ms=3,
                     label=name)
     for ax, label in ((axes[0], "env steps"), (axes[1], "minutes of training (wall clock)")):
         if args.random_return is not None:
