@@ -34,6 +34,10 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
 7. ``--ensemble-priors BETA [BETA ...]``: the same for fresh ensembles with randomised prior functions (each member
    adds beta times a fixed random network; beta = 0 is the plain ensemble), fit to the replay: does a prior keep
    the spread up at a goal the replay has not reached, where a plain ensemble's members extrapolate alike?
+8. ``--count-table``: the count bonus 1 / sqrt(1 + n) of models/explore.py's ``LatentCounts``
+   (``behavior.count_scale``) by distance band: the run's own table if it trained one, else a fresh one with
+   the run's BehaviorConfig sizes that counts section 6's replay states batch by batch (decaying as in training).
+   Is the bonus largest near the goal the replay lacks, or as large wherever the datasets leave the replay?
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ import simreal.sim  # noqa: E402,F401  (registers the envs)
 from simreal import constants as C  # noqa: E402
 from simreal.data import EpisodeDataset  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
-from simreal.models.explore import Disagreement, ensemble_targets  # noqa: E402
+from simreal.models.explore import Disagreement, LatentCounts, ensemble_targets  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
 from simreal.models.config import LoopConfig  # noqa: E402
@@ -224,6 +228,33 @@ def prior_ensembles_by_distance(agent, states: dict[str, np.ndarray],
 
 
 @torch.no_grad()
+def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
+                            replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int) -> None:
+    """Section 8: the count bonus of the run's own table (``behavior.count_scale > 0``), or of a fresh one with
+    the run's sizes that counts ``replay_states()`` in batches of ``batch_frames`` frames, by distance band."""
+    cfg = agent.ac_cfg
+    table = agent.counter
+    if table is None:
+        feats, _ = replay_states()
+        table = LatentCounts(feats.shape[-1], cfg.count_bits, cfg.count_decay, cfg.count_dims, cfg.count_width)
+        for start in range(0, len(feats), batch_frames):
+            table.update(feats[start:start + batch_frames])
+        print(f"a fresh count table ({cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
+              f"2^{cfg.count_bits} entries, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
+              f"batches of {batch_frames}")
+    else:
+        print(f"the run's own count table (count_scale = {cfg.count_scale:g}; {int(table.updates)} batches counted)")
+    print(f"cells holding a count >= 1: {int(table.occupied_cells())} of {table.counts.numel()}")
+    x = torch.as_tensor(states["state"])
+    bonus = table.intrinsic_reward(x)
+    counted = table.counts[table.cells(x)]
+    print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
+                                       "reward head": (states["reward_hat"], ".3f"),
+                                       "cell count": (counted.numpy(), ".1f"),
+                                       "count bonus": (bonus.numpy(), ".3f")})
+
+
+@torch.no_grad()
 def action_conditioning(agent, datasets: list[str], max_episodes: int = 40) -> None:
     wm = agent.world_model
     variants = {"recorded": lambda a: a, "zero": lambda a: a * 0, "negated": lambda a: -a}
@@ -341,6 +372,8 @@ def main() -> None:
     ap.add_argument("--ensemble-steps", type=int, default=4000, metavar="N",
                     help="Adam steps for each fresh ensemble of sections 6 and 7 (minibatches of 1024 frames; "
                          "default %(default)s, the figure of every diagnosis in studies/learning)")
+    ap.add_argument("--count-table", action="store_true",
+                    help="section 8: the count bonus by distance (counts the replay afresh if the run has no table)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
@@ -371,7 +404,7 @@ def main() -> None:
     if args.noise_sigmas:
         print("\n## 5. pink action noise on the policy's mean, real env")
         noise_coverage(agent, ckpt["meta"]["env"], args.noise_sigmas)
-    # sections 6 and 7 fit to the same replay states, sampled once (and only if one of them needs them)
+    # sections 6, 7 and 8 fit to the same replay states, sampled once (and only if one of them needs them)
     replay_states = functools.cache(lambda: replay_reward_states(agent, replay, cfg["loop"]["batch_size"],
                                                                  cfg["loop"]["seq_len"], batches=120, seed=0))
     if args.reward_ensemble:
@@ -380,6 +413,10 @@ def main() -> None:
     if args.ensemble_priors:
         print("\n## 7. reward ensembles with randomised prior functions, fit to the replay (posterior states of the datasets)")
         prior_ensembles_by_distance(agent, states, replay_states, args.ensemble_priors, args.ensemble_steps)
+    if args.count_table:
+        print("\n## 8. the count bonus by EE-goal distance (posterior states of the datasets)")
+        batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
+        count_bonus_by_distance(agent, states, replay_states, batch_frames)
 
 
 if __name__ == "__main__":

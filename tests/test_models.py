@@ -14,6 +14,8 @@ import sys
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from simreal.constants import KEY_IMAGE, OBS_IMAGE
 from simreal.models import config as config_mod
@@ -657,6 +659,85 @@ def test_intrinsic_grad_lets_the_bonus_reach_the_imagined_features():
         dataclasses.replace(cfg.behavior, actor_grad="reinforce", intrinsic_grad=True)
 
 
+def test_latent_counts_bonus_falls_where_counted_and_stays_full_far_from_the_counted_states():
+    from simreal.models.explore import LatentCounts
+
+    torch.manual_seed(0)
+    table = LatentCounts(feature_dim=10, bits=16, decay=0.9, dims=4, width=1.0)
+    seen = _cluster_posterior(0.0, B=16, T=8, seed=1).features()  # (16, 8, 10)
+    far = _cluster_posterior(30.0, seed=2).features()
+    torch.testing.assert_close(table.intrinsic_reward(seen), torch.ones(16, 8))  # nothing counted yet
+    for _ in range(30):
+        table.update(seen)
+    # every state of the batch counted 30 times, each earlier count decayed: n >= sum_k 0.9^k over 30 batches
+    n_min = sum(0.9 ** k for k in range(30))
+    assert float(table.counts.sum()) == pytest.approx(16 * 8 * n_min, rel=1e-5)
+    cells = table.cells(seen)
+    torch.testing.assert_close(table.intrinsic_reward(seen), (1.0 + table.counts[cells]).rsqrt())
+    assert float(table.intrinsic_reward(seen).max()) <= (1.0 + n_min) ** -0.5 + 1e-6
+    # far from every counted state (300 stds along most projections): cells never counted, the full bonus
+    assert float(table.intrinsic_reward(far).min()) == 1.0
+    assert int(table.occupied_cells()) == int(torch.unique(cells).numel())
+    # a state between the cluster and the far one (in bins of its own) earns more than the counted ones
+    mid = _cluster_posterior(1.0, seed=3).features()
+    assert float(table.intrinsic_reward(mid).mean()) > float(table.intrinsic_reward(seen).mean())
+
+
+@settings(max_examples=25, deadline=None)
+@given(n_batches=st.integers(1, 6), decay=st.floats(0.5, 1.0), bits=st.integers(1, 12),
+                  width=st.floats(0.1, 4.0))
+def test_latent_counts_mass_is_the_decayed_number_of_states_counted(n_batches, decay, bits, width):
+    """Property: after batches of sizes N_1..N_k the table holds sum_j N_j * decay^(k - j) counts in all, every
+    index is inside the table, and the same state always lands in the same cell."""
+    from simreal.models.explore import LatentCounts
+
+    torch.manual_seed(0)
+    table = LatentCounts(feature_dim=5, bits=bits, decay=decay, dims=3, width=width)
+    sizes = [3 + 2 * j for j in range(n_batches)]
+    for size in sizes:
+        table.update(torch.randn(size, 5) * 4.0)
+    expected = sum(size * decay ** (n_batches - 1 - j) for j, size in enumerate(sizes))
+    assert float(table.counts.sum()) == pytest.approx(expected, rel=1e-5)
+    probe = torch.randn(50, 5) * 10.0
+    cells = table.cells(probe)
+    assert int(cells.min()) >= 0 and int(cells.max()) < 2 ** bits
+    torch.testing.assert_close(table.cells(probe.clone()), cells)
+
+
+def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
+    assert plain.counter is None
+    cfg = get_preset("smoke")
+    cfg.behavior.count_scale = 0.5
+    cfg.behavior.count_bits = 10
+    torch.manual_seed(0)
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    post, metrics = agent.update_world_model(seq_batch())
+    assert int(agent.counter.updates) == 1
+    assert int(metrics["explore/count_cells"]) == int(agent.counter.occupied_cells()) > 0
+    assert float(agent.counter.counts.sum()) == pytest.approx(post.deter.shape[0] * post.deter.shape[1])
+    plain.load_state_dict({k: v for k, v in agent.state_dict().items() if not k.startswith("counter.")})
+    feats = agent.imagine(post.flatten(), 3)["features"].detach()
+    with torch.no_grad():
+        reward = agent.imagined_targets(feats)[0]
+        reward_plain = plain.imagined_targets(feats)[0]
+        bonus = agent.counter.intrinsic_reward(feats[1:])
+    torch.testing.assert_close(reward, reward_plain + 0.5 * bonus)
+    assert 0.0 < float(bonus.min()) and float(bonus.max()) <= 1.0
+    # the table is part of the agent's state: a checkpoint round trip keeps its counts and its hash
+    path = tmp_path / "agent.pt"
+    torch.save(agent.state_dict(), path)
+    torch.manual_seed(123)  # another projection, were it not loaded
+    clone = make_agent("daydreaming", cfg, action_dim=3)
+    clone.load_state_dict(torch.load(path))
+    torch.testing.assert_close(clone.counter.intrinsic_reward(feats[1:]), bonus)
+    with pytest.raises(ValueError, match="count_bits must be in"):
+        dataclasses.replace(cfg.behavior, count_bits=30)
+    with pytest.raises(ValueError, match="count_decay must be in"):
+        dataclasses.replace(cfg.behavior, count_decay=0.0)
+
+
 # ----- save / load ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", AGENTS)
@@ -873,10 +954,6 @@ def test_every_preset_builds_every_agent(preset):
 
 
 # ----- properties ------------------------------------------------------------------------------------------------------
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
 
 @settings(max_examples=40, deadline=None)
 @given(lengths=st.lists(st.integers(1, 12), min_size=1, max_size=5), seq_len=st.integers(1, 8),

@@ -249,6 +249,25 @@ def test_exploration_ensemble_trains_end_to_end_and_starts_fresh_on_init(tmp_pat
     assert load_checkpoint(reward_run)["model"]["explorer.w2"].shape[-1] == 1
 
 
+def test_count_table_counts_every_update_end_to_end_and_starts_fresh_on_init(tmp_path):
+    """behavior.count_scale > 0: the count table counts each update's posterior batch (its decayed mass is the
+    batch's frames times sum_k decay^k over the run's updates), is logged and checkpointed; a pretrained agent
+    without one initialises a run with one, which starts empty."""
+    pre = tmp_path / "pretrained"
+    run_train(smoke_args(pre))
+    run_dir = tmp_path / "counts"
+    run_train(smoke_args(run_dir, init=pre, set=("behavior.count_scale=0.25", "behavior.count_decay=0.9")))
+    ckpt = load_checkpoint(run_dir)
+    assert not any(k.startswith("counter.") for k in load_checkpoint(pre)["model"])
+    updates = int(ckpt["model"]["counter.updates"])
+    assert updates == ckpt["counters"]["updates"] > 0
+    frames = ckpt["config"]["loop"]["batch_size"] * ckpt["config"]["loop"]["seq_len"]
+    expected = frames * sum(0.9 ** k for k in range(updates))
+    assert float(ckpt["model"]["counter.counts"].sum()) == pytest.approx(expected, rel=1e-4)
+    logged = [record["explore/count_cells"] for record in read_metrics(run_dir) if "explore/count_cells" in record]
+    assert logged and all(0 < cells <= min(frames * updates, 2 ** 16) for cells in logged)
+
+
 def test_evaluate_prints_the_paper_table_and_records_a_dataset(tmp_path, capsys):
     run_dir = tmp_path / "run"
     run_train(smoke_args(run_dir))

@@ -281,8 +281,8 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
     recomputed here from the dataset itself; diagnose_stall prints its replay coverage and reward-head tables and,
-    with --reward-ensemble and --ensemble-priors, sections 6 and 7, fit to replay states sampled once for both
-    for --ensemble-steps Adam steps each (300 here; 4000 by default, as in the study); neither warns about read-only
+    with --reward-ensemble, --ensemble-priors and --count-table, sections 6, 7 and 8, fit to (or counting) replay
+    states sampled once for all three, for --ensemble-steps Adam steps each (300 here; 4000 by default, as in the study); neither warns about read-only
     arrays or empty means, and neither writes to the run. diagnose_stall's bad flags (no or a negative or non-finite
     prior weight, no thread, no ensemble step) give one line."""
     import subprocess
@@ -308,16 +308,22 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert float(row.strip("| ").split("|")[-1]) == pytest.approx(expected_mm, abs=0.06)
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
     diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
-                               "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1", "--ensemble-steps", "300"],
+                               "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1", "--ensemble-steps", "300",
+                               "--count-table"],
                               capture_output=True, text=True, check=True)
     assert "not writable" not in diag_run.stderr
     diag = diag_run.stdout
     assert "## 6. an ensemble of reward heads" in diag and "\na fresh ensemble of 4 x 64 units" in diag
     assert "## 7. reward ensembles with randomised prior functions" in diag and "\nbeta = 1: 4 x 64 units" in diag
-    assert diag.count("replay states for the ensembles:") == 1  # sampled once, for section 6, and reused by 7
+    assert diag.count("replay states for the ensembles:") == 1  # sampled once, for section 6, and reused by 7, 8
     frames = re.search(r"replay states for the ensembles: (\d+) frames", diag).group(1)
     assert f"units, 300 steps on {frames} replay states" in diag.split("## 6.")[1].split("## 7.")[0]
-    assert f"units, 300 steps on {frames} replay states" in diag.split("## 7.")[1]
+    assert f"units, 300 steps on {frames} replay states" in diag.split("## 7.")[1].split("## 8.")[0]
+    # section 8: the smoke run has no count table, so a fresh one counts the same replay states
+    counted = re.search(r"a fresh count table \(6 projections, cells 1 std wide, 2\^16 entries, decay 0\.99\) "
+                        r"counting (\d+) replay states", diag.split("## 8.")[1])
+    assert counted is not None and counted.group(1) == frames
+    assert "| EE-goal distance cm | frames | true reward | reward head | cell count | count bonus |" in diag
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     # the reward-prioritised pool, recomputed from the replay's episode files (the smoke run's priority is 0)
     from simreal.models.checkpoint import REPLAY_DIR

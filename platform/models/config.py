@@ -177,11 +177,30 @@ class BehaviorConfig:
     """Hidden width of each ensemble member (one hidden ELU layer)."""
     disagreement_lr: float = 3e-4
     """Adam learning rate of the ensemble."""
+    count_scale: float = 0.0
+    """Weight of the count bonus (models/explore.py, ``LatentCounts``) added to the imagined reward of eq. (4): the
+    bonus is 1 / sqrt(1 + n), n the decayed count of the state's hashed grid cell over the posterior states of
+    past batches, so a state in a cell never counted earns ``count_scale`` per step; 0 disables it (not in the paper).
+    It has no gradient (the actor sees it through the critic) and combines with ``intrinsic_scale``."""
+    count_bits: int = 16
+    """The count table holds ``2**count_bits`` cells (hashed; used only when count_scale > 0)."""
+    count_dims: int = 6
+    """Random projections of the latent features whose grid cells are counted."""
+    count_width: float = 1.0
+    """Width of a grid cell along each projection, in running stds of that projection."""
+    count_decay: float = 0.99
+    """Every count is multiplied by this before each batch is counted (the table follows the moving features)."""
 
     def __post_init__(self) -> None:
         _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std",
                   "disagreement_units", "disagreement_lr")
-        _non_negative(self, "actor_entropy", "intrinsic_scale")
+        _non_negative(self, "actor_entropy", "intrinsic_scale", "count_scale")
+        _positive(self, "count_dims", "count_width")
+        if not 1 <= self.count_bits <= 24:
+            raise ValueError(f"BehaviorConfig.count_bits must be in [1, 24] (a table of 2**count_bits cells), "
+                             f"got {self.count_bits=}")
+        if not 0.0 < self.count_decay <= 1.0:
+            raise ValueError(f"BehaviorConfig.count_decay must be in (0, 1], got {self.count_decay=}")
         if self.disagreement_models < 2:
             raise ValueError(f"BehaviorConfig.disagreement_models must be >= 2, got {self.disagreement_models=}")
         _unit_interval(self, "discount", "lambda_")

@@ -12,7 +12,7 @@ from simreal.constants import OBS_IMAGE
 from . import losses
 from .agent_base import Agent, _clip_and_step
 from .config import BehaviorConfig, WorldModelConfig
-from .explore import Disagreement, ensemble_targets
+from .explore import Disagreement, LatentCounts, ensemble_targets
 from .nets import check_shape, full_precision, mlp
 from .rssm import RSSMState
 from .world_model import Representation, WorldModel
@@ -68,6 +68,10 @@ class DreamerAgent(Agent):
             self.explorer = Disagreement(feat, 1 if by_reward else self.world_model.rssm.stoch_dim,
                                          ac_cfg.disagreement_models, ac_cfg.disagreement_units,
                                          normalise=not by_reward)
+        self.counter: LatentCounts | None = None
+        if ac_cfg.count_scale > 0.0:
+            self.counter = LatentCounts(feat, ac_cfg.count_bits, ac_cfg.count_decay, ac_cfg.count_dims,
+                                        ac_cfg.count_width)
         self._build_optimizers()
         self._wm_loss = self.world_model_loss
         self._behavior_losses = self.behavior_losses
@@ -177,6 +181,9 @@ class DreamerAgent(Agent):
             e_loss.backward()
             metrics["explore/grad_norm"] = _clip_and_step(opt, self._explore_params, self.wm_cfg.grad_clip_norm)
             metrics["explore/loss"] = e_loss.detach()
+        if self.counter is not None:
+            self.counter.update(self._last_post.features())
+            metrics["explore/count_cells"] = self.counter.occupied_cells()
         return self._last_post, metrics
 
     def imagine(self, start: RSSMState, horizon: int) -> dict[str, torch.Tensor]:
@@ -211,7 +218,8 @@ class DreamerAgent(Agent):
         the cumulative imagined discount (H, N, no gradient; zero where the start state was terminal). With
         ``actor_grad='dynamics'`` the first three carry gradients to ``feats``. With an exploration ensemble
         (``intrinsic_scale > 0``) the reward includes ``intrinsic_scale`` times its disagreement (with a gradient
-        to ``feats`` only if ``intrinsic_grad``; ``update_norm`` updates its running mean).
+        to ``feats`` only if ``intrinsic_grad``; ``update_norm`` updates its running mean), and with a count table
+        (``count_scale > 0``) ``count_scale`` times its count bonus (no gradient).
         """
         cfg = self.ac_cfg
         N = feats.shape[1]
@@ -221,6 +229,8 @@ class DreamerAgent(Agent):
                 with full_precision(feats.device.type):  # the ensemble's spread in float32 under bf16 autocast
                     bonus = self.explorer.intrinsic_reward(feats[1:], update_norm, grad=cfg.intrinsic_grad)
                 reward = reward + cfg.intrinsic_scale * bonus
+            if self.counter is not None:
+                reward = reward + cfg.count_scale * self.counter.intrinsic_reward(feats[1:])
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
             slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False

@@ -17,6 +17,12 @@ targets (``BehaviorConfig.disagreement_target``, built by :func:`ensemble_target
   reward units, so reward + scale * spread is an upper confidence bound on the reward (optimism under
   uncertainty): the bonus is largest where the reward itself is unknown, not wherever the latent is novel.
 
+A third bonus needs no training (:class:`LatentCounts`, ``BehaviorConfig.count_scale``): visit counts of the
+posterior states in hashed cells of the latent space (as Tang et al. 2017, "#Exploration: A Study of Count-Based
+Exploration for Deep Reinforcement Learning", count hashed states), scale / sqrt(1 + n). A count does not
+generalise the way a fitted ensemble does: a cell the replay has not filled keeps its full bonus however smooth
+the nets around it are.
+
 Shapes are batch-major like the rest of simreal.models: features (..., F), predictions (K, ..., O).
 """
 
@@ -117,3 +123,82 @@ class Disagreement(nn.Module):
             else:
                 self.reward_mean.lerp_(batch_mean, 1.0 - self.norm_momentum)
         return raw / self.reward_mean if self.normalise and float(self.reward_mean) > 0.0 else raw
+
+
+class LatentCounts(nn.Module):
+    """Decayed visit counts of latent states in hashed grid cells, and the count bonus 1 / sqrt(1 + n).
+
+    A state's cell is a grid cell of ``dims`` fixed Gaussian projections of its features s_t = (h_t, z_t), each
+    centred and scaled by a running mean and std of the counted states' projections and cut into bins ``width``
+    stds wide (the p-stable locality-sensitive hash of Datar et al. 2004, which keeps Euclidean neighbours
+    together: states far from every counted one fall in cells never counted, whatever their direction, unlike
+    SimHash's sign cones). The bin vector is hashed into a table of ``2**bits`` counts. :meth:`update` counts one
+    batch of posterior states, after multiplying every count by ``decay``: the features move as the world model
+    trains, so old counts fade (with ``decay`` = 0.99 a count's half-life is 69 updates) and the table tracks the
+    replay's density under the current representation. The bonus (:meth:`intrinsic_reward`) has no gradient:
+    with ``actor_grad='dynamics'`` the actor sees it through the critic, which learns the bonus-inclusive
+    lambda-returns.
+
+    Computed in float32 whatever the autocast: a bf16 projection would move states across bin boundaries.
+    """
+
+    def __init__(self, feature_dim: int, bits: int, decay: float, dims: int = 6, width: float = 1.0,
+                 stat_momentum: float = 0.99):
+        super().__init__()
+        if not 1 <= bits <= 24:
+            raise ValueError(f"LatentCounts bits must be in [1, 24] (a table of 2**bits cells), got {bits=}")
+        if not 0.0 < decay <= 1.0:
+            raise ValueError(f"LatentCounts decay must be in (0, 1], got {decay=}")
+        if dims < 1 or not width > 0.0:
+            raise ValueError(f"LatentCounts needs dims >= 1 and width > 0, got {dims=}, {width=}")
+        self.feature_dim, self.bits, self.decay, self.dims = feature_dim, bits, decay, dims
+        self.width, self.stat_momentum = width, stat_momentum
+        self.register_buffer("projection", torch.randn(feature_dim, dims))
+        # Odd multipliers below 2**20 and bins clamped to +-2**10: the hash's products and sum stay far below 2**63.
+        self.register_buffer("multipliers", torch.randint(0, 2 ** 19, (dims,), dtype=torch.int64) * 2 + 1)
+        self.register_buffer("counts", torch.zeros(2 ** bits))
+        self.register_buffer("proj_mean", torch.zeros(dims))
+        self.register_buffer("proj_sq_mean", torch.ones(dims))
+        self.register_buffer("updates", torch.zeros((), dtype=torch.int64))
+
+    def project(self, features: torch.Tensor) -> torch.Tensor:
+        """The projections (..., dims) of ``features`` (..., F), in float32."""
+        check_shape(f"count features (..., F = {self.feature_dim})", features,
+                    (*[None] * (features.dim() - 1), self.feature_dim))
+        with torch.autocast(features.device.type, enabled=False):
+            return features.float() @ self.projection
+
+    def bins(self, features: torch.Tensor) -> torch.Tensor:
+        """The grid cell (..., dims) int64 of each state: floor((projection - mean) / (width * std))."""
+        std = (self.proj_sq_mean - self.proj_mean.square()).clamp_min(1e-12).sqrt()
+        scaled = (self.project(features) - self.proj_mean) / (self.width * std)
+        return scaled.floor().clamp(-2 ** 10, 2 ** 10).long()
+
+    def cells(self, features: torch.Tensor) -> torch.Tensor:
+        """The table index (...,) int64 in [0, 2**bits) of each state of ``features`` (..., F)."""
+        return torch.remainder((self.bins(features) * self.multipliers).sum(-1), 2 ** self.bits)
+
+    @torch.no_grad()
+    def update(self, features: torch.Tensor) -> None:
+        """Move the projections' running mean and std to this batch, decay every count, then count each state of
+        ``features`` (..., F) in its cell."""
+        x = features.detach().reshape(-1, self.feature_dim)
+        p = self.project(x)
+        if int(self.updates) == 0:
+            self.proj_mean.copy_(p.mean(0))
+            self.proj_sq_mean.copy_(p.square().mean(0))
+        else:
+            self.proj_mean.lerp_(p.mean(0), 1.0 - self.stat_momentum)
+            self.proj_sq_mean.lerp_(p.square().mean(0), 1.0 - self.stat_momentum)
+        self.counts.mul_(self.decay)
+        self.counts.index_add_(0, self.cells(x), torch.ones(x.shape[0], device=x.device))
+        self.updates += 1
+
+    def intrinsic_reward(self, features: torch.Tensor) -> torch.Tensor:
+        """Count bonus (...,) of ``features`` (..., F): 1 / sqrt(1 + n(cell)), 1 in a cell never counted."""
+        with torch.no_grad():
+            return (1.0 + self.counts[self.cells(features)]).rsqrt()
+
+    def occupied_cells(self) -> torch.Tensor:
+        """How many cells hold a count of at least 1 (a metric: the replay's spread over the table)."""
+        return (self.counts >= 1.0).sum()

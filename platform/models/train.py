@@ -180,12 +180,14 @@ def load_agent_weights(agent: Agent, path: Path, camera: dict[str, Any] | None =
     if ckpt.get("agent") != agent.name:
         raise ValueError(f"init checkpoint {path} holds a {ckpt.get('agent')!r} agent, this run trains {agent.name!r}")
     check_same_camera(ckpt.get("meta", {}).get("camera"), camera, f"init checkpoint {path}", env_id)
-    # The exploration ensemble (models/explore.py) belongs to a run, not to the pretrained agent: one missing from
-    # the checkpoint, or with another target (its sizes differ), starts fresh, and one this run does not build is dropped.
+    # The exploration ensemble and the count table (models/explore.py) belong to a run, not to the pretrained
+    # agent: one missing from the checkpoint, or of other sizes, starts fresh, and one this run does not build is
+    # dropped.
     own = agent.state_dict()
+    run_own = ("explorer.", "counter.")
     state = {k: v for k, v in ckpt["model"].items()
-             if not k.startswith("explorer.") or (k in own and own[k].shape == v.shape)}
-    state.update({k: v for k, v in own.items() if k.startswith("explorer.") and k not in state})
+             if not k.startswith(run_own) or (k in own and own[k].shape == v.shape)}
+    state.update({k: v for k, v in own.items() if k.startswith(run_own) and k not in state})
     try:
         agent.load_state_dict(state)
     except RuntimeError as exc:
