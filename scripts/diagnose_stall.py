@@ -38,6 +38,8 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    (``behavior.count_scale``) by distance band: the run's own table if it trained one, else a fresh one with
    the run's BehaviorConfig sizes that counts section 6's replay states batch by batch (decaying as in training).
    Is the bonus largest near the goal the replay lacks, or as large wherever the datasets leave the replay?
+   ``--count-draws K`` adds K fresh tables with their own projection draws (torch seeds 100, 101, ...) counting
+   the same replay states, one line each: the bonus at 0-1 cm against 2-4 cm. How much of the contrast is the draw's?
 """
 
 from __future__ import annotations
@@ -228,17 +230,27 @@ def prior_ensembles_by_distance(agent, states: dict[str, np.ndarray],
 
 
 @torch.no_grad()
+def fresh_count_table(cfg, feats: torch.Tensor, batch_frames: int) -> LatentCounts:
+    """A :class:`LatentCounts` of the BehaviorConfig ``cfg``'s sizes (its projection drawn from torch's RNG) that
+    has counted ``feats`` (N, F) in batches of ``batch_frames``, decaying between them as in training."""
+    table = LatentCounts(feats.shape[-1], cfg.count_bits, cfg.count_decay, cfg.count_dims, cfg.count_width)
+    for start in range(0, len(feats), batch_frames):
+        table.update(feats[start:start + batch_frames])
+    return table
+
+
+@torch.no_grad()
 def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
-                            replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int) -> None:
+                            replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int,
+                            draws: int = 0) -> None:
     """Section 8: the count bonus of the run's own table (``behavior.count_scale > 0``), or of a fresh one with
-    the run's sizes that counts ``replay_states()`` in batches of ``batch_frames`` frames, by distance band."""
+    the run's sizes that counts ``replay_states()`` in batches of ``batch_frames`` frames, by distance band; then
+    ``draws`` more fresh tables (torch seeds 100, 101, ...), the bonus at 0-1 cm against 2-4 cm for each."""
     cfg = agent.ac_cfg
     table = agent.counter
     if table is None:
         feats, _ = replay_states()
-        table = LatentCounts(feats.shape[-1], cfg.count_bits, cfg.count_decay, cfg.count_dims, cfg.count_width)
-        for start in range(0, len(feats), batch_frames):
-            table.update(feats[start:start + batch_frames])
+        table = fresh_count_table(cfg, feats, batch_frames)
         print(f"a fresh count table ({cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
               f"2^{cfg.count_bits} entries, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
               f"batches of {batch_frames}")
@@ -252,6 +264,22 @@ def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
                                        "reward head": (states["reward_hat"], ".3f"),
                                        "cell count": (counted.numpy(), ".1f"),
                                        "count bonus": (bonus.numpy(), ".3f")})
+    if not draws:
+        return
+    goal = states["dist"] < BANDS_M[1]
+    shell = (states["dist"] >= BANDS_M[2]) & (states["dist"] < BANDS_M[3])
+    bands = (f"{100 * BANDS_M[0]:.0f}-{100 * BANDS_M[1]:.0f} cm", f"{100 * BANDS_M[2]:.0f}-{100 * BANDS_M[3]:.0f} cm")
+    if not (goal.any() and shell.any()):
+        print(f"no count draws: the datasets have no frame at {bands[0]} or none at {bands[1]}")
+        return
+    feats, _ = replay_states()
+    print(f"{draws} more fresh tables, each its own projection draw, counting the same {len(feats)} replay states; "
+          f"the bonus at {bands[0]} against {bands[1]}:")
+    for k in range(draws):
+        torch.manual_seed(100 + k)
+        b = fresh_count_table(cfg, feats, batch_frames).intrinsic_reward(x).numpy()
+        print(f"draw {k} (torch seed {100 + k}): {b[goal].mean():.3f} against {b[shell].mean():.3f}, "
+              f"ratio {b[goal].mean() / b[shell].mean():.2f}")
 
 
 @torch.no_grad()
@@ -374,6 +402,8 @@ def main() -> None:
                          "default %(default)s, the figure of every diagnosis in studies/learning)")
     ap.add_argument("--count-table", action="store_true",
                     help="section 8: the count bonus by distance (counts the replay afresh if the run has no table)")
+    ap.add_argument("--count-draws", type=int, default=0, metavar="K",
+                    help="section 8: K more fresh count tables, one projection draw each (needs --count-table)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
@@ -383,6 +413,10 @@ def main() -> None:
         ap.error(f"--threads: expected at least 1, got {args.threads}")
     if args.ensemble_steps < 1:
         ap.error(f"--ensemble-steps: expected at least 1, got {args.ensemble_steps}")
+    if args.count_draws < 0:
+        ap.error(f"--count-draws: expected at least 0, got {args.count_draws}")
+    if args.count_draws and not args.count_table:
+        ap.error("--count-draws: needs --count-table (the draws are section 8's)")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     agent, ckpt = load_agent(args.run_dir)
@@ -416,7 +450,7 @@ def main() -> None:
     if args.count_table:
         print("\n## 8. the count bonus by EE-goal distance (posterior states of the datasets)")
         batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
-        count_bonus_by_distance(agent, states, replay_states, batch_frames)
+        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws)
 
 
 if __name__ == "__main__":

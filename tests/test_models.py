@@ -685,7 +685,7 @@ def test_latent_counts_bonus_falls_where_counted_and_stays_full_far_from_the_cou
 
 @settings(max_examples=25, deadline=None)
 @given(n_batches=st.integers(1, 6), decay=st.floats(0.5, 1.0), bits=st.integers(1, 12),
-                  width=st.floats(0.1, 4.0))
+       width=st.floats(0.1, 4.0))
 def test_latent_counts_mass_is_the_decayed_number_of_states_counted(n_batches, decay, bits, width):
     """Property: after batches of sizes N_1..N_k the table holds sum_j N_j * decay^(k - j) counts in all, every
     index is inside the table, and the same state always lands in the same cell."""

@@ -284,7 +284,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     with --reward-ensemble, --ensemble-priors and --count-table, sections 6, 7 and 8, fit to (or counting) replay
     states sampled once for all three, for --ensemble-steps Adam steps each (300 here; 4000 by default, as in the study); neither warns about read-only
     arrays or empty means, and neither writes to the run. diagnose_stall's bad flags (no or a negative or non-finite
-    prior weight, no thread, no ensemble step) give one line."""
+    prior weight, no thread, no ensemble step, a negative or orphan --count-draws) give one line."""
     import subprocess
 
     import numpy as np
@@ -309,7 +309,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
     diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
                                "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1", "--ensemble-steps", "300",
-                               "--count-table"],
+                               "--count-table", "--count-draws", "2"],
                               capture_output=True, text=True, check=True)
     assert "not writable" not in diag_run.stderr
     diag = diag_run.stdout
@@ -324,6 +324,11 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
                         r"counting (\d+) replay states", diag.split("## 8.")[1])
     assert counted is not None and counted.group(1) == frames
     assert "| EE-goal distance cm | frames | true reward | reward head | cell count | count bonus |" in diag
+    draws = re.findall(r"^draw (\d) \(torch seed (\d+)\): ([\d.]+) against ([\d.]+), ratio ([\d.]+)$", diag, re.M)
+    assert [(d[0], d[1]) for d in draws] == [("0", "100"), ("1", "101")]
+    for _, _, goal, shell, ratio in draws:  # the ratio is the two printed means' (to their rounding)
+        assert 0.0 < float(goal) <= 1.0 and 0.0 < float(shell) <= 1.0
+        assert float(ratio) == pytest.approx(float(goal) / float(shell), abs=0.01 + 0.002 * float(ratio))
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     # the reward-prioritised pool, recomputed from the replay's episode files (the smoke run's priority is 0)
     from simreal.models.checkpoint import REPLAY_DIR
@@ -341,7 +346,9 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
                           (["--ensemble-priors", "1", "-1"], "--ensemble-priors: expected finite prior weights >= 0, got -1"),
                           (["--ensemble-priors", "nan"], "--ensemble-priors: expected finite prior weights >= 0, got nan"),
                           (["--threads", "0"], "--threads: expected at least 1, got 0"),
-                          (["--ensemble-steps", "0"], "--ensemble-steps: expected at least 1, got 0")):
+                          (["--ensemble-steps", "0"], "--ensemble-steps: expected at least 1, got 0"),
+                          (["--count-table", "--count-draws", "-1"], "--count-draws: expected at least 0, got -1"),
+                          (["--count-draws", "2"], "--count-draws: needs --count-table")):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert), *argv],
                              capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr and bad.stdout == "", (argv, bad.stderr)
