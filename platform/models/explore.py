@@ -184,12 +184,11 @@ class LatentCounts(nn.Module):
         ``features`` (..., F) in its cell."""
         x = features.detach().reshape(-1, self.feature_dim)
         p = self.project(x)
-        if int(self.updates) == 0:
-            self.proj_mean.copy_(p.mean(0))
-            self.proj_sq_mean.copy_(p.square().mean(0))
-        else:
-            self.proj_mean.lerp_(p.mean(0), 1.0 - self.stat_momentum)
-            self.proj_sq_mean.lerp_(p.square().mean(0), 1.0 - self.stat_momentum)
+        # The first batch sets the statistics (weight 1), later ones move them by 1 - momentum; the weight is a
+        # tensor so that the update reads no device value back to the host (a GPU sync every update).
+        weight = (1.0 - self.stat_momentum) + self.stat_momentum * (self.updates == 0).float()
+        self.proj_mean.lerp_(p.mean(0), weight)
+        self.proj_sq_mean.lerp_(p.square().mean(0), weight)
         self.counts.mul_(self.decay)
         self.counts.index_add_(0, self.cells(x), torch.ones(x.shape[0], device=x.device))
         self.updates += 1
