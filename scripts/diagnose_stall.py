@@ -40,6 +40,8 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    Is the bonus largest near the goal the replay lacks, or as large wherever the datasets leave the replay?
    ``--count-draws K`` adds K fresh tables with their own projection draws (torch seeds 100, 101, ...) counting
    the same replay states, one line each: the bonus at 0-1 cm against 2-4 cm. How much of the contrast is the draw's?
+   ``--count-tables K`` makes every fresh table an LSH ensemble of K tables (``behavior.count_tables``): does the
+   mean of K draws' bonuses hold the contrast steadier?
 """
 
 from __future__ import annotations
@@ -230,10 +232,12 @@ def prior_ensembles_by_distance(agent, states: dict[str, np.ndarray],
 
 
 @torch.no_grad()
-def fresh_count_table(cfg, feats: torch.Tensor, batch_frames: int) -> LatentCounts:
-    """A :class:`LatentCounts` of the BehaviorConfig ``cfg``'s sizes (its projection drawn from torch's RNG) that
-    has counted ``feats`` (N, F) in batches of ``batch_frames``, decaying between them as in training."""
-    table = LatentCounts(feats.shape[-1], cfg.count_bits, cfg.count_decay, cfg.count_dims, cfg.count_width)
+def fresh_count_table(cfg, feats: torch.Tensor, batch_frames: int, tables: int | None = None) -> LatentCounts:
+    """A :class:`LatentCounts` of the BehaviorConfig ``cfg``'s sizes (its projection drawn from torch's RNG; with
+    ``tables`` tables, default the config's) that has counted ``feats`` (N, F) in batches of ``batch_frames``,
+    decaying between them as in training."""
+    table = LatentCounts(feats.shape[-1], cfg.count_bits, cfg.count_decay, cfg.count_dims, cfg.count_width,
+                         tables=tables or cfg.count_tables)
     for start in range(0, len(feats), batch_frames):
         table.update(feats[start:start + batch_frames])
     return table
@@ -242,24 +246,27 @@ def fresh_count_table(cfg, feats: torch.Tensor, batch_frames: int) -> LatentCoun
 @torch.no_grad()
 def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
                             replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int,
-                            draws: int = 0) -> None:
+                            draws: int = 0, tables: int | None = None) -> None:
     """Section 8: the count bonus of the run's own table (``behavior.count_scale > 0``), or of a fresh one with
     the run's sizes that counts ``replay_states()`` in batches of ``batch_frames`` frames, by distance band; then
-    ``draws`` more fresh tables (torch seeds 100, 101, ...), the bonus at 0-1 cm against 2-4 cm for each."""
+    ``draws`` more fresh tables (torch seeds 100, 101, ...), the bonus at 0-1 cm against 2-4 cm for each. The
+    fresh tables hold ``tables`` tables each (an LSH ensemble; default the run's ``count_tables``)."""
     cfg = agent.ac_cfg
+    tables = tables or cfg.count_tables
     table = agent.counter
     if table is None:
         feats, _ = replay_states()
-        table = fresh_count_table(cfg, feats, batch_frames)
-        print(f"a fresh count table ({cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
-              f"2^{cfg.count_bits} entries, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
+        table = fresh_count_table(cfg, feats, batch_frames, tables)
+        print(f"a fresh count table ({tables} x {cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
+              f"2^{cfg.count_bits} entries each, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
               f"batches of {batch_frames}")
     else:
-        print(f"the run's own count table (count_scale = {cfg.count_scale:g}; {int(table.updates)} batches counted)")
+        print(f"the run's own count table (count_scale = {cfg.count_scale:g}, {table.tables} table(s); "
+              f"{int(table.updates)} batches counted)")
     print(f"cells holding a count >= 1: {int(table.occupied_cells())} of {table.counts.numel()}")
     x = torch.as_tensor(states["state"])
     bonus = table.intrinsic_reward(x)
-    counted = table.counts[table.cells(x)]
+    counted = table.counts[table.cells(x)].mean(-1)  # the mean over the tables
     print_by_distance(states["dist"], {"true reward": (states["reward"], ".3f"),
                                        "reward head": (states["reward_hat"], ".3f"),
                                        "cell count": (counted.numpy(), ".1f"),
@@ -273,11 +280,11 @@ def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
         print(f"no count draws: the datasets have no frame at {bands[0]} or none at {bands[1]}")
         return
     feats, _ = replay_states()
-    print(f"{draws} more fresh tables, each its own projection draw, counting the same {len(feats)} replay states; "
-          f"the bonus at {bands[0]} against {bands[1]}:")
+    print(f"{draws} more fresh count tables of {tables} table(s) each, each its own projection draw, counting the "
+          f"same {len(feats)} replay states; the bonus at {bands[0]} against {bands[1]}:")
     for k in range(draws):
         torch.manual_seed(100 + k)
-        b = fresh_count_table(cfg, feats, batch_frames).intrinsic_reward(x).numpy()
+        b = fresh_count_table(cfg, feats, batch_frames, tables).intrinsic_reward(x).numpy()
         print(f"draw {k} (torch seed {100 + k}): {b[goal].mean():.3f} against {b[shell].mean():.3f}, "
               f"ratio {b[goal].mean() / b[shell].mean():.2f}")
 
@@ -404,6 +411,9 @@ def main() -> None:
                     help="section 8: the count bonus by distance (counts the replay afresh if the run has no table)")
     ap.add_argument("--count-draws", type=int, default=0, metavar="K",
                     help="section 8: K more fresh count tables, one projection draw each (needs --count-table)")
+    ap.add_argument("--count-tables", type=int, default=0, metavar="K",
+                    help="section 8: the fresh tables are LSH ensembles of K tables (default: the run's "
+                         "behavior.count_tables; needs --count-table)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
@@ -417,6 +427,10 @@ def main() -> None:
         ap.error(f"--count-draws: expected at least 0, got {args.count_draws}")
     if args.count_draws and not args.count_table:
         ap.error("--count-draws: needs --count-table (the draws are section 8's)")
+    if args.count_tables < 0:
+        ap.error(f"--count-tables: expected at least 1, got {args.count_tables}")
+    if args.count_tables and not args.count_table:
+        ap.error("--count-tables: needs --count-table (the tables are section 8's)")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     agent, ckpt = load_agent(args.run_dir)
@@ -450,7 +464,7 @@ def main() -> None:
     if args.count_table:
         print("\n## 8. the count bonus by EE-goal distance (posterior states of the datasets)")
         batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
-        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws)
+        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws, args.count_tables or None)
 
 
 if __name__ == "__main__":

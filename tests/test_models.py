@@ -673,7 +673,8 @@ def test_latent_counts_bonus_falls_where_counted_and_stays_full_far_from_the_cou
     n_min = sum(0.9 ** k for k in range(30))
     assert float(table.counts.sum()) == pytest.approx(16 * 8 * n_min, rel=1e-5)
     cells = table.cells(seen)
-    torch.testing.assert_close(table.intrinsic_reward(seen), (1.0 + table.counts[cells]).rsqrt())
+    assert cells.shape == (16, 8, 1)  # one table
+    torch.testing.assert_close(table.intrinsic_reward(seen), (1.0 + table.counts[cells[..., 0]]).rsqrt())
     assert float(table.intrinsic_reward(seen).max()) <= (1.0 + n_min) ** -0.5 + 1e-6
     # far from every counted state (300 stds along most projections): cells never counted, the full bonus
     assert float(table.intrinsic_reward(far).min()) == 1.0
@@ -685,38 +686,80 @@ def test_latent_counts_bonus_falls_where_counted_and_stays_full_far_from_the_cou
 
 @settings(max_examples=25, deadline=None)
 @given(n_batches=st.integers(1, 6), decay=st.floats(0.5, 1.0), bits=st.integers(1, 12),
-       width=st.floats(0.1, 4.0))
-def test_latent_counts_mass_is_the_decayed_number_of_states_counted(n_batches, decay, bits, width):
-    """Property: after batches of sizes N_1..N_k the table holds sum_j N_j * decay^(k - j) counts in all, every
-    index is inside the table, and the same state always lands in the same cell."""
+       width=st.floats(0.1, 4.0), tables=st.integers(1, 3))
+def test_latent_counts_mass_is_the_decayed_number_of_states_counted(n_batches, decay, bits, width, tables):
+    """Property: after batches of sizes N_1..N_k each of the ``tables`` tables holds sum_j N_j * decay^(k - j)
+    counts in all, every index is inside its own table, and the same state always lands in the same cells."""
     from simreal.models.explore import LatentCounts
 
     torch.manual_seed(0)
-    table = LatentCounts(feature_dim=5, bits=bits, decay=decay, dims=3, width=width)
+    table = LatentCounts(feature_dim=5, bits=bits, decay=decay, dims=3, width=width, tables=tables)
     sizes = [3 + 2 * j for j in range(n_batches)]
     for size in sizes:
         table.update(torch.randn(size, 5) * 4.0)
     expected = sum(size * decay ** (n_batches - 1 - j) for j, size in enumerate(sizes))
-    assert float(table.counts.sum()) == pytest.approx(expected, rel=1e-5)
+    per_table = table.counts.reshape(tables, 2 ** bits).sum(1)
+    torch.testing.assert_close(per_table, torch.full((tables,), float(expected)), rtol=1e-5, atol=1e-4)
     probe = torch.randn(50, 5) * 10.0
     cells = table.cells(probe)
-    assert int(cells.min()) >= 0 and int(cells.max()) < 2 ** bits
+    assert cells.shape == (50, tables)
+    low = torch.arange(tables) * 2 ** bits
+    assert bool(((cells >= low) & (cells < low + 2 ** bits)).all())
     torch.testing.assert_close(table.cells(probe.clone()), cells)
 
 
-def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a_checkpoint(tmp_path):
+def test_latent_counts_ensemble_is_the_mean_of_its_tables_counted_alone():
+    """Cross-check: an LSH ensemble of 3 tables counts, and rewards, exactly as 3 single tables given its
+    projections and hash multipliers one block each; its bonus is the mean of theirs, and one table draws the
+    projection an ensemble's first table draws (same seed)."""
+    from simreal.models.explore import LatentCounts
+
+    torch.manual_seed(0)
+    ensemble = LatentCounts(feature_dim=10, bits=8, decay=0.9, dims=4, width=0.5, tables=3)
+    singles = []
+    for k in range(3):
+        single = LatentCounts(feature_dim=10, bits=8, decay=0.9, dims=4, width=0.5)
+        single.projection.copy_(ensemble.projection[:, 4 * k:4 * (k + 1)])
+        single.multipliers.copy_(ensemble.multipliers[4 * k:4 * (k + 1)])
+        singles.append(single)
+    for j in range(5):
+        batch = _cluster_posterior(0.3 * j, B=8, T=4, seed=10 + j).features()
+        for table in (ensemble, *singles):
+            table.update(batch)
+    for k, single in enumerate(singles):
+        torch.testing.assert_close(ensemble.counts[k * 256:(k + 1) * 256], single.counts)
+    probe = torch.cat([_cluster_posterior(0.6, B=8, T=4, seed=20).features(),
+                       _cluster_posterior(5.0, B=8, T=4, seed=21).features()])
+    bonus = ensemble.intrinsic_reward(probe)
+    assert bonus.shape == probe.shape[:-1]
+    torch.testing.assert_close(bonus, torch.stack([s.intrinsic_reward(probe) for s in singles]).mean(0))
+    assert len(torch.unique(bonus)) > 1  # the probe is not all in never-counted cells
+    assert int(ensemble.occupied_cells()) == sum(int(s.occupied_cells()) for s in singles)
+    torch.manual_seed(0)
+    alone = LatentCounts(feature_dim=10, bits=8, decay=0.9, dims=4, width=0.5)
+    torch.testing.assert_close(alone.projection, ensemble.projection[:, :4])
+    torch.testing.assert_close(alone.multipliers, ensemble.multipliers[:4])
+    assert not torch.equal(ensemble.projection[:, 4:8], ensemble.projection[:, :4])  # each table its own draw
+    with pytest.raises(ValueError, match="needs tables >= 1"):
+        LatentCounts(feature_dim=10, bits=8, decay=0.9, tables=0)
+
+
+@pytest.mark.parametrize("tables", [1, 2])
+def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a_checkpoint(tmp_path, tables):
     torch.manual_seed(0)
     plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
     assert plain.counter is None
     cfg = get_preset("smoke")
     cfg.behavior.count_scale = 0.5
     cfg.behavior.count_bits = 10
+    cfg.behavior.count_tables = tables
     torch.manual_seed(0)
     agent = make_agent("daydreaming", cfg, action_dim=3)
+    assert agent.counter.tables == tables
     post, metrics = agent.update_world_model(seq_batch())
     assert int(agent.counter.updates) == 1
     assert int(metrics["explore/count_cells"]) == int(agent.counter.occupied_cells()) > 0
-    assert float(agent.counter.counts.sum()) == pytest.approx(post.deter.shape[0] * post.deter.shape[1])
+    assert float(agent.counter.counts.sum()) == pytest.approx(tables * post.deter.shape[0] * post.deter.shape[1])
     plain.load_state_dict({k: v for k, v in agent.state_dict().items() if not k.startswith("counter.")})
     feats = agent.imagine(post.flatten(), 3)["features"].detach()
     with torch.no_grad():
@@ -736,6 +779,8 @@ def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a
         dataclasses.replace(cfg.behavior, count_bits=30)
     with pytest.raises(ValueError, match="count_decay must be in"):
         dataclasses.replace(cfg.behavior, count_decay=0.0)
+    with pytest.raises(ValueError, match="BehaviorConfig.count_tables must be > 0"):
+        dataclasses.replace(cfg.behavior, count_tables=0)
 
 
 # ----- save / load ---------------------------------------------------------------------------------------------------

@@ -284,7 +284,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     with --reward-ensemble, --ensemble-priors and --count-table, sections 6, 7 and 8, fit to (or counting) replay
     states sampled once for all three, for --ensemble-steps Adam steps each (300 here; 4000 by default, as in the study); neither warns about read-only
     arrays or empty means, and neither writes to the run. diagnose_stall's bad flags (no or a negative or non-finite
-    prior weight, no thread, no ensemble step, a negative or orphan --count-draws) give one line."""
+    prior weight, no thread, no ensemble step, a negative or orphan --count-draws or --count-tables) give one line."""
     import subprocess
 
     import numpy as np
@@ -309,7 +309,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
     diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
                                "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1", "--ensemble-steps", "300",
-                               "--count-table", "--count-draws", "2"],
+                               "--count-table", "--count-draws", "2", "--count-tables", "2"],
                               capture_output=True, text=True, check=True)
     assert "not writable" not in diag_run.stderr
     diag = diag_run.stdout
@@ -319,13 +319,14 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     frames = re.search(r"replay states for the ensembles: (\d+) frames", diag).group(1)
     assert f"units, 300 steps on {frames} replay states" in diag.split("## 6.")[1].split("## 7.")[0]
     assert f"units, 300 steps on {frames} replay states" in diag.split("## 7.")[1].split("## 8.")[0]
-    # section 8: the smoke run has no count table, so a fresh one counts the same replay states
-    counted = re.search(r"a fresh count table \(6 projections, cells 1 std wide, 2\^16 entries, decay 0\.99\) "
+    # section 8: the smoke run has no count table, so a fresh one (an ensemble of 2, as asked) counts the same states
+    counted = re.search(r"a fresh count table \(2 x 6 projections, cells 1 std wide, 2\^16 entries each, decay 0\.99\) "
                         r"counting (\d+) replay states", diag.split("## 8.")[1])
     assert counted is not None and counted.group(1) == frames
     assert "| EE-goal distance cm | frames | true reward | reward head | cell count | count bonus |" in diag
     draws = re.findall(r"^draw (\d) \(torch seed (\d+)\): ([\d.]+) against ([\d.]+), ratio ([\d.]+)$", diag, re.M)
     assert [(d[0], d[1]) for d in draws] == [("0", "100"), ("1", "101")]
+    assert "2 more fresh count tables of 2 table(s) each" in diag
     for _, _, goal, shell, ratio in draws:  # the ratio is the two printed means' (to their rounding)
         assert 0.0 < float(goal) <= 1.0 and 0.0 < float(shell) <= 1.0
         assert float(ratio) == pytest.approx(float(goal) / float(shell), abs=0.01 + 0.002 * float(ratio))
@@ -348,7 +349,9 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
                           (["--threads", "0"], "--threads: expected at least 1, got 0"),
                           (["--ensemble-steps", "0"], "--ensemble-steps: expected at least 1, got 0"),
                           (["--count-table", "--count-draws", "-1"], "--count-draws: expected at least 0, got -1"),
-                          (["--count-draws", "2"], "--count-draws: needs --count-table")):
+                          (["--count-draws", "2"], "--count-draws: needs --count-table"),
+                          (["--count-table", "--count-tables", "-1"], "--count-tables: expected at least 1, got -1"),
+                          (["--count-tables", "2"], "--count-tables: needs --count-table")):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert), *argv],
                              capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr and bad.stdout == "", (argv, bad.stderr)

@@ -190,12 +190,14 @@ class BehaviorConfig:
     """Width of a grid cell along each projection, in running stds of that projection."""
     count_decay: float = 0.99
     """Every count is multiplied by this before each batch is counted (the table follows the moving features)."""
+    count_tables: int = 1
+    """Independent count tables, each with its own ``count_dims`` projections; the bonus is the mean of theirs."""
 
     def __post_init__(self) -> None:
         _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std",
                   "disagreement_units", "disagreement_lr")
         _non_negative(self, "actor_entropy", "intrinsic_scale", "count_scale")
-        _positive(self, "count_dims", "count_width")
+        _positive(self, "count_dims", "count_width", "count_tables")
         if not 1 <= self.count_bits <= 24:
             raise ValueError(f"BehaviorConfig.count_bits must be in [1, 24] (a table of 2**count_bits cells), "
                              f"got {self.count_bits=}")

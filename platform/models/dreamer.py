@@ -71,7 +71,7 @@ class DreamerAgent(Agent):
         self.counter: LatentCounts | None = None
         if ac_cfg.count_scale > 0.0:
             self.counter = LatentCounts(feat, ac_cfg.count_bits, ac_cfg.count_decay, ac_cfg.count_dims,
-                                        ac_cfg.count_width)
+                                        ac_cfg.count_width, tables=ac_cfg.count_tables)
         self._build_optimizers()
         self._wm_loss = self.world_model_loss
         self._behavior_losses = self.behavior_losses

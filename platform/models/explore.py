@@ -132,7 +132,11 @@ class LatentCounts(nn.Module):
     centred and scaled by a running mean and std of the counted states' projections and cut into bins ``width``
     stds wide (the p-stable locality-sensitive hash of Datar et al. 2004, which keeps Euclidean neighbours
     together: states far from every counted one fall in cells never counted, whatever their direction, unlike
-    SimHash's sign cones). The bin vector is hashed into a table of ``2**bits`` counts. :meth:`update` counts one
+    SimHash's sign cones). The bin vector is hashed into a table of ``2**bits`` counts. With ``tables`` > 1 there
+    are that many such tables, each with its own ``dims`` projections (an LSH ensemble), and the bonus is the mean
+    of their bonuses: whether a state's cell stands out then no longer hangs on one projection draw (one table's
+    goal-to-shell contrast moved 0.6-3x between draws on trained models; studies/learning, runs 66-67), the
+    draw's variance falling as 1 / ``tables``. :meth:`update` counts one
     batch of posterior states, after multiplying every count by ``decay``: the features move as the world model
     trains, so old counts fade (with ``decay`` = 0.99 a count's half-life is 69 updates) and the table tracks the
     replay's density under the current representation. The bonus (:meth:`intrinsic_reward`) has no gradient:
@@ -143,7 +147,7 @@ class LatentCounts(nn.Module):
     """
 
     def __init__(self, feature_dim: int, bits: int, decay: float, dims: int = 6, width: float = 1.0,
-                 stat_momentum: float = 0.99):
+                 stat_momentum: float = 0.99, tables: int = 1):
         super().__init__()
         if not 1 <= bits <= 24:
             raise ValueError(f"LatentCounts bits must be in [1, 24] (a table of 2**bits cells), got {bits=}")
@@ -151,32 +155,42 @@ class LatentCounts(nn.Module):
             raise ValueError(f"LatentCounts decay must be in (0, 1], got {decay=}")
         if dims < 1 or not width > 0.0:
             raise ValueError(f"LatentCounts needs dims >= 1 and width > 0, got {dims=}, {width=}")
+        if tables < 1:
+            raise ValueError(f"LatentCounts needs tables >= 1, got {tables=}")
         self.feature_dim, self.bits, self.decay, self.dims = feature_dim, bits, decay, dims
-        self.width, self.stat_momentum = width, stat_momentum
-        self.register_buffer("projection", torch.randn(feature_dim, dims))
+        self.width, self.stat_momentum, self.tables = width, stat_momentum, tables
+        # Table k's projections are columns k*dims .. (k+1)*dims - 1 and its counts entries k*2**bits ..
+        # (k+1)*2**bits - 1, so tables never collide. Each table draws its projection, then its multipliers, in
+        # turn: an ensemble's first table is the one table the same seed draws alone.
         # Odd multipliers below 2**20 and bins clamped to +-2**10: the hash's products and sum stay far below 2**63.
-        self.register_buffer("multipliers", torch.randint(0, 2 ** 19, (dims,), dtype=torch.int64) * 2 + 1)
-        self.register_buffer("counts", torch.zeros(2 ** bits))
-        self.register_buffer("proj_mean", torch.zeros(dims))
-        self.register_buffer("proj_sq_mean", torch.ones(dims))
+        draws = [(torch.randn(feature_dim, dims), torch.randint(0, 2 ** 19, (dims,), dtype=torch.int64) * 2 + 1)
+                 for _ in range(tables)]
+        self.register_buffer("projection", torch.cat([projection for projection, _ in draws], dim=1))
+        self.register_buffer("multipliers", torch.cat([multipliers for _, multipliers in draws]))
+        self.register_buffer("counts", torch.zeros(tables * 2 ** bits))
+        self.register_buffer("offsets", torch.arange(tables, dtype=torch.int64) * 2 ** bits, persistent=False)
+        self.register_buffer("proj_mean", torch.zeros(tables * dims))
+        self.register_buffer("proj_sq_mean", torch.ones(tables * dims))
         self.register_buffer("updates", torch.zeros((), dtype=torch.int64))
 
     def project(self, features: torch.Tensor) -> torch.Tensor:
-        """The projections (..., dims) of ``features`` (..., F), in float32."""
+        """The projections (..., tables * dims) of ``features`` (..., F), in float32."""
         check_shape(f"count features (..., F = {self.feature_dim})", features,
                     (*[None] * (features.dim() - 1), self.feature_dim))
         with torch.autocast(features.device.type, enabled=False):
             return features.float() @ self.projection
 
     def bins(self, features: torch.Tensor) -> torch.Tensor:
-        """The grid cell (..., dims) int64 of each state: floor((projection - mean) / (width * std))."""
+        """The grid cell (..., tables * dims) int64 of each state: floor((projection - mean) / (width * std))."""
         std = (self.proj_sq_mean - self.proj_mean.square()).clamp_min(1e-12).sqrt()
         scaled = (self.project(features) - self.proj_mean) / (self.width * std)
         return scaled.floor().clamp(-2 ** 10, 2 ** 10).long()
 
     def cells(self, features: torch.Tensor) -> torch.Tensor:
-        """The table index (...,) int64 in [0, 2**bits) of each state of ``features`` (..., F)."""
-        return torch.remainder((self.bins(features) * self.multipliers).sum(-1), 2 ** self.bits)
+        """The index (..., tables) int64 into :attr:`counts` of each state of ``features`` (..., F) in each table:
+        table k's cell of the state, in [k * 2**bits, (k + 1) * 2**bits)."""
+        products = (self.bins(features) * self.multipliers).unflatten(-1, (self.tables, self.dims))
+        return torch.remainder(products.sum(-1), 2 ** self.bits) + self.offsets
 
     @torch.no_grad()
     def update(self, features: torch.Tensor) -> None:
@@ -190,14 +204,15 @@ class LatentCounts(nn.Module):
         self.proj_mean.lerp_(p.mean(0), weight)
         self.proj_sq_mean.lerp_(p.square().mean(0), weight)
         self.counts.mul_(self.decay)
-        self.counts.index_add_(0, self.cells(x), torch.ones(x.shape[0], device=x.device))
+        self.counts.index_add_(0, self.cells(x).flatten(), torch.ones(x.shape[0] * self.tables, device=x.device))
         self.updates += 1
 
     def intrinsic_reward(self, features: torch.Tensor) -> torch.Tensor:
-        """Count bonus (...,) of ``features`` (..., F): 1 / sqrt(1 + n(cell)), 1 in a cell never counted."""
+        """Count bonus (...,) of ``features`` (..., F): the mean over the tables of 1 / sqrt(1 + n(cell)), 1 where
+        no table has counted the state's cell."""
         with torch.no_grad():
-            return (1.0 + self.counts[self.cells(features)]).rsqrt()
+            return (1.0 + self.counts[self.cells(features)]).rsqrt().mean(-1)
 
     def occupied_cells(self) -> torch.Tensor:
-        """How many cells hold a count of at least 1 (a metric: the replay's spread over the table)."""
+        """How many cells hold a count of at least 1, summed over the tables (a metric: the replay's spread)."""
         return (self.counts >= 1.0).sum()
