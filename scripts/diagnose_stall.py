@@ -464,7 +464,7 @@ def main() -> None:
     if args.count_table:
         print("\n## 8. the count bonus by EE-goal distance (posterior states of the datasets)")
         batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
-        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws, args.count_tables or None)
+        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws, args.count_tables)
 
 
 if __name__ == "__main__":

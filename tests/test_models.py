@@ -699,7 +699,7 @@ def test_latent_counts_mass_is_the_decayed_number_of_states_counted(n_batches, d
         table.update(torch.randn(size, 5) * 4.0)
     expected = sum(size * decay ** (n_batches - 1 - j) for j, size in enumerate(sizes))
     per_table = table.counts.reshape(tables, 2 ** bits).sum(1)
-    torch.testing.assert_close(per_table, torch.full((tables,), float(expected)), rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(per_table, torch.full((tables,), float(expected)), rtol=1e-5, atol=0.0)
     probe = torch.randn(50, 5) * 10.0
     cells = table.cells(probe)
     assert cells.shape == (50, tables)
