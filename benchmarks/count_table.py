@@ -1,0 +1,72 @@
+"""The count bonus's cost per update: ``LatentCounts.update`` + ``intrinsic_reward``, printed as a table.
+
+    python benchmarks/count_table.py                          # cpu preset, 1 and 4 tables, one thread
+    python benchmarks/count_table.py --presets cpu paper --tables 1 2 4 8
+
+Each row counts one world-model batch of posterior states (B*T) and rewards the imagined states of one
+behaviour update (H*B*T) at the preset's sizes, on random features of the agent's own width (the cost does
+not depend on their values). Compare the median with the update's time from ``benchmarks/train.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import torch
+import tyro
+from rich.console import Console
+from rich.table import Table
+
+from simreal.models.agents import make_agent
+from simreal.models.config import get_preset
+
+
+@dataclass
+class Args:
+    presets: list[str] = field(default_factory=lambda: ["cpu"])
+    """Presets whose batch, sequence, horizon and feature sizes to use."""
+    tables: list[int] = field(default_factory=lambda: [1, 4])
+    """``behavior.count_tables`` values to time."""
+    repeats: int = 50
+    """Timed calls per row (after 10 untimed)."""
+    threads: int = 1
+    """torch threads (the study's runs use 1)."""
+
+
+def time_row(preset: str, tables: int, repeats: int) -> dict:
+    cfg = get_preset(preset)
+    cfg.behavior.count_scale, cfg.behavior.count_tables = 0.25, tables
+    torch.manual_seed(0)
+    counter = make_agent("daydreaming", cfg, 3).counter
+    n_post = cfg.loop.batch_size * cfg.loop.seq_len
+    post = torch.randn(n_post, counter.feature_dim)
+    imagined = torch.randn(cfg.behavior.imag_horizon, n_post, counter.feature_dim)
+    seconds = []
+    for i in range(10 + repeats):
+        start = time.perf_counter()
+        counter.update(post)
+        counter.intrinsic_reward(imagined)
+        if i >= 10:
+            seconds.append(time.perf_counter() - start)
+    return {"preset": preset, "tables": tables, "features": counter.feature_dim, "counted": n_post,
+            "rewarded": imagined.shape[0] * n_post, "median_ms": 1e3 * statistics.median(seconds),
+            "min_ms": 1e3 * min(seconds)}
+
+
+def main(args: Args) -> None:
+    torch.set_num_threads(args.threads)
+    table = Table(title=f"LatentCounts update + bonus, {args.threads} thread(s)")
+    for column in ("preset", "tables", "features", "counted states", "rewarded states", "median ms", "min ms"):
+        table.add_column(column, justify="right")
+    for preset in args.presets:
+        for tables in args.tables:
+            r = time_row(preset, tables, args.repeats)
+            table.add_row(r["preset"], str(r["tables"]), str(r["features"]), f"{r['counted']:,}",
+                          f"{r['rewarded']:,}", f"{r['median_ms']:.1f}", f"{r['min_ms']:.1f}")
+    Console().print(table)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
