@@ -10,9 +10,8 @@ not depend on their values). Compare the median with the update's time from ``be
 
 from __future__ import annotations
 
-import statistics
-import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import torch
 import tyro
@@ -22,6 +21,8 @@ from rich.table import Table
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
 
+from _timing import median_seconds  # the benchmarks' shared timer (run as a script, its folder is on sys.path)
+
 
 @dataclass
 class Args:
@@ -30,12 +31,13 @@ class Args:
     tables: list[int] = field(default_factory=lambda: [1, 4])
     """``behavior.count_tables`` values to time."""
     repeats: int = 50
-    """Timed calls per row (after 10 untimed)."""
+    """Timed calls per row (after 10 untimed), alternating between the rows of a preset."""
     threads: int = 1
     """torch threads (the study's runs use 1)."""
 
 
-def time_row(preset: str, tables: int, repeats: int) -> dict:
+def count_and_reward(preset: str, tables: int) -> tuple[dict, Callable[[], None]]:
+    """One row's sizes and the call it times: count one batch of posterior states, reward one update's imagined."""
     cfg = get_preset(preset)
     cfg.behavior.count_scale, cfg.behavior.count_tables = 0.25, tables
     torch.manual_seed(0)
@@ -43,28 +45,26 @@ def time_row(preset: str, tables: int, repeats: int) -> dict:
     n_post = cfg.loop.batch_size * cfg.loop.seq_len
     post = torch.randn(n_post, counter.feature_dim)
     imagined = torch.randn(cfg.behavior.imag_horizon, n_post, counter.feature_dim)
-    seconds = []
-    for i in range(10 + repeats):
-        start = time.perf_counter()
+
+    def call() -> None:
         counter.update(post)
         counter.intrinsic_reward(imagined)
-        if i >= 10:
-            seconds.append(time.perf_counter() - start)
+
     return {"preset": preset, "tables": tables, "features": counter.feature_dim, "counted": n_post,
-            "rewarded": imagined.shape[0] * n_post, "median_ms": 1e3 * statistics.median(seconds),
-            "min_ms": 1e3 * min(seconds)}
+            "rewarded": imagined.shape[0] * n_post}, call
 
 
 def main(args: Args) -> None:
     torch.set_num_threads(args.threads)
     table = Table(title=f"LatentCounts update + bonus, {args.threads} thread(s)")
-    for column in ("preset", "tables", "features", "counted states", "rewarded states", "median ms", "min ms"):
+    for column in ("preset", "tables", "features", "counted states", "rewarded states", "median ms"):
         table.add_column(column, justify="right")
     for preset in args.presets:
-        for tables in args.tables:
-            r = time_row(preset, tables, args.repeats)
+        rows, calls = zip(*(count_and_reward(preset, tables) for tables in args.tables))
+        # A preset's table counts are timed in alternation, so that they all see the same machine load.
+        for r, seconds in zip(rows, median_seconds(calls, args.repeats, warmup=10)):
             table.add_row(r["preset"], str(r["tables"]), str(r["features"]), f"{r['counted']:,}",
-                          f"{r['rewarded']:,}", f"{r['median_ms']:.1f}", f"{r['min_ms']:.1f}")
+                          f"{r['rewarded']:,}", f"{1e3 * seconds:.1f}")
     Console().print(table)
 
 
