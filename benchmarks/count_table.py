@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from simreal.models.agents import make_agent
-from simreal.models.config import get_preset
+from simreal.models.config import apply_overrides, get_preset
 
 from _timing import median_seconds  # the benchmarks' shared timer (run as a script, its folder is on sys.path)
 
@@ -38,8 +38,7 @@ class Args:
 
 def count_and_reward(preset: str, tables: int) -> tuple[dict, Callable[[], None]]:
     """One row's sizes and the call it times: count one batch of posterior states, reward one update's imagined."""
-    cfg = get_preset(preset)
-    cfg.behavior.count_scale, cfg.behavior.count_tables = 0.25, tables
+    cfg = apply_overrides(get_preset(preset), ["behavior.count_scale=0.25", f"behavior.count_tables={tables}"])
     torch.manual_seed(0)
     counter = make_agent("daydreaming", cfg, 3).counter
     n_post = cfg.loop.batch_size * cfg.loop.seq_len
@@ -69,4 +68,7 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    try:
+        main(tyro.cli(Args))
+    except ValueError as exc:  # a bad preset or table count: one line naming it, as the configs word it
+        raise SystemExit(f"count_table.py: {exc}") from None
