@@ -14,8 +14,9 @@ the time axis, so the minutes are minutes of training.
 
 ``--table`` prints, instead of a plot, the figures the study's tables quote, one markdown row per run: the
 evaluations' count, the best and the first at or above ``--target`` (with its minute and update count), how many
-reach it, the median after ``--after-min`` minutes, and the median over a window of updates common to all the runs
-(from ``--from-updates`` to the fewest updates any run reached), which compares runs on machines of different speed.
+reach it, how many of the evaluations from that first one on (it included) do, the median after ``--after-min``
+minutes, and the median over a window of updates common to all the runs (from ``--from-updates`` to the fewest
+updates any run reached), which compares runs on machines of different speed.
 """
 
 from __future__ import annotations
@@ -76,11 +77,14 @@ def summary(evals: list[dict], target: float, after_min: float, updates_window: 
     """The study's figures of one run's evaluations (see the module docstring); None where there is nothing."""
     returns = [r["eval/return"] for r in evals]
     best = max(evals, key=lambda r: r["eval/return"], default=None)
-    first = next((r for r in evals if r["eval/return"] >= target), None)
+    i_first = next((i for i, r in enumerate(evals) if r["eval/return"] >= target), None)
+    first = None if i_first is None else evals[i_first]
+    since_first = [] if i_first is None else returns[i_first:]
     late = [r["eval/return"] for r in evals if r["minutes"] >= after_min]
     lo, hi = updates_window
     window = [r["eval/return"] for r in evals if lo <= r.get("updates", -1) <= hi]
     return {"evals": len(evals), "best": best, "first": first, "at_target": sum(x >= target for x in returns),
+            "since_first": len(since_first), "at_target_since_first": sum(x >= target for x in since_first),
             "median_after": statistics.median(late) if late else None,
             "median_window": statistics.median(window) if window else None, "window_evals": len(window)}
 
@@ -100,12 +104,14 @@ def print_table(runs: list[pathlib.Path], labels: list[str], args: argparse.Name
                          f"({window[1]}, {runs[last_updates.index(window[1])]})")
     med = lambda x: "–" if x is None else f"{x:.1f}"  # noqa: E731
     print(f"| run | evals | updates | best | first ≥ {args.target:g} | evals ≥ {args.target:g} | "
-          f"median after {args.after_min:g} min | median, {window[0]:,}–{window[1]:,} updates |")
-    print("|---|---:|---:|---|---|---:|---:|---:|")
+          f"≥ {args.target:g} from the first on | median after {args.after_min:g} min | "
+          f"median, {window[0]:,}–{window[1]:,} updates |")
+    print("|---|---:|---:|---|---|---:|---:|---:|---:|")
     for name, evals, updates in zip(labels, loaded, last_updates):
         s = summary(evals, args.target, args.after_min, window)
+        since = f"{s['at_target_since_first']} of {s['since_first']}" if s["first"] is not None else "–"
         print(f"| {name} | {s['evals']} | {updates:,} | {_at(s['best'])} | {_at(s['first'])} | {s['at_target']} | "
-              f"{med(s['median_after'])} | {med(s['median_window'])} ({s['window_evals']}) |")
+              f"{since} | {med(s['median_after'])} | {med(s['median_window'])} ({s['window_evals']}) |")
 
 
 def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespace, width_in: float = 11.0):

@@ -94,9 +94,9 @@ def test_learning_curve_legend_stays_inside_the_figure_for_long_labels(tmp_path)
 
 
 def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update_window(tmp_path, capsys, monkeypatch):
-    """--table on two runs of different speed: the first evaluation at the target, the best, how many reach it,
-    the median after 30 min of training (the pause left out) and over 2,500 updates to the fewer of the two runs'
-    last updates, each checked against the rows written."""
+    """--table on two runs of different speed: the first evaluation at the target, the best, how many reach it
+    (in all and from the first on), the median after 30 min of training (the pause left out) and over 2,500
+    updates to the fewer of the two runs' last updates, each checked against the rows written."""
     plot = load_script("plot_learning_curve")
     fast, slow = tmp_path / "fast.metrics.jsonl", tmp_path / "slow"
     _write_metrics(fast, [(5, 100.0, 1000), (25, 149.0, 2600), (35, 152.0, 3400), (45, 151.0, 4400),
@@ -111,10 +111,12 @@ def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update
     assert len(train) == 5
     s = plot.summary(evals, target=150.0, after_min=30.0, updates_window=(2500, 4000))
     assert s["first"]["eval/return"] == 152.0 and s["best"]["eval/return"] == 152.0 and s["at_target"] == 2
+    assert (s["at_target_since_first"], s["since_first"]) == (2, 3)  # 152, 151 of 152, 151, 140
     assert s["median_after"] == pytest.approx(151.0)  # 152, 151, 140
     assert s["median_window"] == pytest.approx(150.5) and s["window_evals"] == 2  # 2,600 and 3,400 updates
     none = plot.summary(plot.read_run(slow, 300.0)[0], 150.0, 30.0, (2500, 4000))
     assert none["first"] is None and none["at_target"] == 0 and none["median_window"] == pytest.approx(145.0)
+    assert (none["at_target_since_first"], none["since_first"]) == (0, 0)
 
     monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), str(slow), "--table",
                                       "--labels", "fast", "slow"])
@@ -122,8 +124,8 @@ def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update
     out = capsys.readouterr().out.splitlines()
     assert "median, 2,500–4,000 updates" in out[0]  # the window ends at the slow run's 4,000 updates
     assert out[2] == ("| fast | 5 | 5,300 | 152.0 at 34.0 min, 3,400 updates | 152.0 at 34.0 min, 3,400 updates "
-                      "| 2 | 151.0 | 150.5 (2) |")
-    assert out[3] == ("| slow | 4 | 4,000 | 148.0 at 58.0 min, 3,900 updates | never | 0 | 145.0 | 145.0 (3) |")
+                      "| 2 | 2 of 3 | 151.0 | 150.5 (2) |")
+    assert out[3] == ("| slow | 4 | 4,000 | 148.0 at 58.0 min, 3,900 updates | never | 0 | – | 145.0 | 145.0 (3) |")
     monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), str(slow), "--table", "--from-updates",
                                       "4500"])
     with pytest.raises(SystemExit, match="--from-updates 4500: expected at most the fewest updates of any run "
@@ -137,7 +139,7 @@ def test_learning_curve_table_quotes_first_best_and_medians_over_a_common_update
                                       "--from-updates", "500", "--labels", "fast"])
     plot.main()
     assert capsys.readouterr().out.splitlines()[2] == ("| fast | 2 | 2,600 | 149.0 at 24.0 min, 2,600 updates "
-                                                       "| never | 0 | – | 124.5 (2) |")
+                                                       "| never | 0 | – | – | 124.5 (2) |")
     monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(fast), "--table", "--until-min", "0"])
     with pytest.raises(SystemExit, match="--until-min: expected minutes > 0, got 0.0"):
         plot.main()
