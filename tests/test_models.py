@@ -783,6 +783,37 @@ def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a
         dataclasses.replace(cfg.behavior, count_tables=0)
 
 
+def test_reward_offset_adds_a_constant_to_every_imagined_reward_and_shifts_the_lambda_returns():
+    """behavior.reward_offset = c: the same agent's imagined rewards are the plain ones + c at every step, and the
+    lambda-returns rise by c times the discounted sum of the steps to come (checked through eq. (8) itself);
+    a non-finite offset is refused in one line."""
+    torch.manual_seed(0)
+    plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
+    cfg = get_preset("smoke")
+    cfg.behavior.reward_offset = 0.25
+    offset = make_agent("daydreaming", cfg, action_dim=3)
+    post, _ = plain.update_world_model(seq_batch())
+    offset.load_state_dict(plain.state_dict())  # the same trained weights: only the offset differs
+    feats = plain.imagine(post.flatten(), 4)["features"].detach()
+    with torch.no_grad():
+        r0, v0, t0, w0 = plain.imagined_targets(feats)
+        r1, v1, t1, w1 = offset.imagined_targets(feats)
+    torch.testing.assert_close(r1, r0 + 0.25)
+    torch.testing.assert_close(v1, v0)
+    torch.testing.assert_close(w1, w0)
+    with torch.no_grad():
+        _, cont_logit = plain.world_model.heads(feats[1:])
+    cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(r0)
+    # eq. (8) is linear in the rewards and values: the returns move by those of the offset alone, bootstrapped on 0
+    shift = losses.lambda_return(torch.full_like(r0, 0.25), torch.zeros_like(v0), cfg.behavior.discount * cont,
+                                 cfg.behavior.lambda_)
+    # more than one step's offset where steps are to come (their offsets count too); the last step's alone
+    assert float(shift[:-1].min()) > 0.25 and torch.allclose(shift[-1], torch.full_like(shift[-1], 0.25))
+    torch.testing.assert_close(t1 - t0, shift)
+    with pytest.raises(ValueError, match="BehaviorConfig.reward_offset must be a finite number"):
+        dataclasses.replace(cfg.behavior, reward_offset=float("nan"))
+
+
 # ----- save / load ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", AGENTS)

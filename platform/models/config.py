@@ -192,6 +192,10 @@ class BehaviorConfig:
     """Every count is multiplied by this before each batch is counted (the table follows the moving features)."""
     count_tables: int = 1
     """Independent count tables, each with its own ``count_dims`` projections; the bonus is the mean of theirs."""
+    reward_offset: float = 0.0
+    """A constant added to every imagined step's reward of eq. (4) (not in the paper; 0 disables it): the control
+    for a count bonus that is near-uniform (cells so fine that every state is new, studies/learning run 83), which
+    then acts as a constant per-step reward; a positive one favours imagined states that do not end the episode."""
 
     def __post_init__(self) -> None:
         _positive(self, "imag_horizon", "slow_critic_every", "actor_lr", "critic_lr", "actor_min_std",
@@ -203,6 +207,8 @@ class BehaviorConfig:
                              f"got {self.count_bits=}")
         if not 0.0 < self.count_decay <= 1.0:
             raise ValueError(f"BehaviorConfig.count_decay must be in (0, 1], got {self.count_decay=}")
+        if not math.isfinite(self.reward_offset):
+            raise ValueError(f"BehaviorConfig.reward_offset must be a finite number, got {self.reward_offset=}")
         if self.disagreement_models < 2:
             raise ValueError(f"BehaviorConfig.disagreement_models must be >= 2, got {self.disagreement_models=}")
         _unit_interval(self, "discount", "lambda_")

@@ -219,7 +219,8 @@ class DreamerAgent(Agent):
         ``actor_grad='dynamics'`` the first three carry gradients to ``feats``. With an exploration ensemble
         (``intrinsic_scale > 0``) the reward includes ``intrinsic_scale`` times its disagreement (with a gradient
         to ``feats`` only if ``intrinsic_grad``; ``update_norm`` updates its running mean), and with a count table
-        (``count_scale > 0``) ``count_scale`` times its count bonus (no gradient).
+        (``count_scale > 0``) ``count_scale`` times its count bonus (no gradient); ``reward_offset`` is added to
+        every step's reward.
         """
         cfg = self.ac_cfg
         N = feats.shape[1]
@@ -231,6 +232,8 @@ class DreamerAgent(Agent):
                 reward = reward + cfg.intrinsic_scale * bonus
             if self.counter is not None:
                 reward = reward + cfg.count_scale * self.counter.intrinsic_reward(feats[1:])
+            if cfg.reward_offset != 0.0:
+                reward = reward + cfg.reward_offset
             cont = torch.sigmoid(cont_logit) if cont_logit is not None else torch.ones_like(reward)
             discount = cfg.discount * cont  # (H, N)
             slow_value = self.slow_critic(feats)  # (H+1, N); slow critic weights have requires_grad=False
