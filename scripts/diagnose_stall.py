@@ -4,7 +4,8 @@ whether its dynamics use the action, and how hard imagination pushes its explora
     python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6] [--reward-ensemble]
         [--ensemble-priors 0 1 3]
 
-RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it); the datasets
+RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it) or a checkpoint
+file in it, e.g. a snapshot kept by ``loop.keep_checkpoint_every_episodes`` (the run at that point); the datasets
 must record the true EE and goal positions (``simreal collect`` or ``simreal evaluate --record``), e.g. random
 and expert episodes, so that they cover the whole motion area and the goal. Sections:
 
@@ -67,7 +68,7 @@ from simreal.data import EpisodeDataset  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
 from simreal.models.explore import Disagreement, LatentCounts, ensemble_targets  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
-from simreal.models.checkpoint import REPLAY_DIR  # noqa: E402
+from simreal.models.checkpoint import REPLAY_DIR, run_dir_of  # noqa: E402
 from simreal.models.config import LoopConfig  # noqa: E402
 from simreal.models.train import to_torch_batch  # noqa: E402
 from simreal.tasks import OUT_OF_AREA_REWARD, REACH, REWARD_THRESHOLD_M  # noqa: E402
@@ -437,7 +438,8 @@ def main() -> None:
     agent.eval()
     cfg = ckpt["config"]
     print(f"checkpoint {ckpt['_file']}")
-    replay = Replay.load(args.run_dir / REPLAY_DIR, ckpt["replay"], agent.action_dim)
+    run_dir = run_dir_of(pathlib.Path(ckpt["_file"]))  # args.run_dir itself, or the one its snapshot is in
+    replay = Replay.load(run_dir / REPLAY_DIR, ckpt["replay"], agent.action_dim)
     print("\n## 1. replay coverage")
     replay_coverage(replay)
     priority_pool(replay, cfg["loop"].get("replay_priority_quantile", LoopConfig.replay_priority_quantile),

@@ -184,6 +184,43 @@ def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
     assert [r["step"] for r in rows] == sorted(r["step"] for r in rows)
 
 
+def test_kept_snapshots_are_the_run_at_earlier_points_and_evaluate_beside_themselves(tmp_path):
+    """loop.keep_checkpoint_every_episodes=2: snapshots/ keeps the checkpoints after pretraining and after every
+    second training episode, each the run as it stood then (bit for bit the latest checkpoint of the same run
+    stopped there); later checkpoints and a resume leave them in place; evaluating a snapshot writes its own
+    eval.json beside it and leaves the run's alone; a negative period is refused, naming the field."""
+    keep = ("loop.keep_checkpoint_every_episodes=2",)
+    run_dir = tmp_path / "kept"
+    run_train(smoke_args(run_dir, train_episodes=3, set=keep))
+    snaps = sorted((run_dir / "snapshots").glob("ckpt_*.pt"))
+    kept = [load_checkpoint(p) for p in snaps]
+    assert [c["counters"]["train_episodes"] for c in kept] == [0, 2]
+    assert [c["counters"]["updates"] for c in kept] == [2, 2 + 2 * 2]  # smoke: 2 pretraining, 2 per episode
+    assert [int(p.stem[5:]) for p in snaps] == [c["counters"]["env_steps"] for c in kept]
+    assert len(list((run_dir / "checkpoints").glob("ckpt_*.pt"))) == 1  # the latest only, as without snapshots
+    assert load_checkpoint(run_dir)["counters"]["train_episodes"] == 3
+    stored = {int(p.stem[3:]) for p in (run_dir / "replay").glob("ep_*.npz")}
+    assert all(set(c["replay"]["episode_ids"]) <= stored for c in kept)  # their replay is on disk
+    plain = tmp_path / "plain"
+    run_train(smoke_args(plain, train_episodes=2))
+    stopped = load_checkpoint(plain)
+    assert not (plain / "snapshots").exists()
+    assert stopped["counters"] == kept[1]["counters"]
+    assert stopped["model"].keys() == kept[1]["model"].keys()
+    assert all(torch.equal(stopped["model"][k], kept[1]["model"][k]) for k in stopped["model"])
+    run_evaluate(EvalArgs(checkpoint=run_dir, episodes=1, max_episode_steps=5))
+    final = (run_dir / "eval.json").read_text()
+    run_evaluate(EvalArgs(checkpoint=snaps[1], episodes=1, max_episode_steps=5))
+    assert (run_dir / "eval.json").read_text() == final
+    beside = json.loads((run_dir / "snapshots" / snaps[1].stem / "eval.json").read_text())
+    assert beside["time_steps"] == kept[1]["counters"]["env_steps"] and beside["checkpoint"] == str(snaps[1])
+    run_train(smoke_args(run_dir, train_episodes=4, set=keep))  # resumes from episode 3
+    assert [load_checkpoint(p)["counters"]["train_episodes"]
+            for p in sorted((run_dir / "snapshots").glob("ckpt_*.pt"))] == [0, 2, 4]
+    with pytest.raises(ValueError, match="keep_checkpoint_every_episodes"):
+        run_train(smoke_args(tmp_path / "bad", set=("loop.keep_checkpoint_every_episodes=-1",)))
+
+
 def test_resume_cuts_metrics_back_to_the_checkpoint_and_says_so(tmp_path, capsys):
     """Rows past the checkpoint (here a half-written line, as a kill -9 mid-write leaves) are dropped on resume;
     a metrics file shorter than the checkpoint recorded is kept as it is, with a one-line warning."""

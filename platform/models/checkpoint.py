@@ -6,11 +6,16 @@ Layout of a run directory::
     checkpoints/ckpt_{step}.pt      state_dicts, optimizer states, counters, RNG states, replay manifest
     checkpoints/latest.json         {"file": "ckpt_{step}.pt", "step": step}, replaced atomically
     replay/ep_{id}.npz              one file per stored episode, written once
+    snapshots/ckpt_{step}.pt        copies of earlier checkpoints, kept (``loop.keep_checkpoint_every_episodes``)
 
 A kill at any point leaves ``latest.json`` naming a complete checkpoint whose
 replay episodes all exist: new episode files and the checkpoint are written
 first, the pointer is replaced next, and only then are older checkpoints and
 evicted episode files deleted.
+
+A snapshot is the run at an earlier point, for ``simreal evaluate --checkpoint`` and the diagnosis scripts; runs
+resume only from ``latest.json``. Its replay manifest names the episodes stored when it was written, which are
+still on disk unless the replay has since evicted them (beyond ``loop.replay_capacity_steps``).
 """
 
 from __future__ import annotations
@@ -29,10 +34,12 @@ from simreal.fsio import atomic_write_bytes, atomic_write_text
 CHECKPOINT_DIR = "checkpoints"
 REPLAY_DIR = "replay"
 LATEST = "latest.json"
+SNAPSHOT_DIR = "snapshots"
 
 
-def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (torch-serialisable) as the checkpoint for ``step`` and point ``latest.json`` at it."""
+def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any], snapshot: bool = False) -> Path:
+    """Write ``payload`` (torch-serialisable) as the checkpoint for ``step`` and point ``latest.json`` at it; with
+    ``snapshot``, also keep a copy as ``snapshots/ckpt_{step}.pt``, which later checkpoints leave in place."""
     ckpt_dir = Path(run_dir) / CHECKPOINT_DIR
     name = f"ckpt_{step:010d}.pt"
     buffer = io.BytesIO()
@@ -42,6 +49,8 @@ def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any]) -> Path:
     for old in ckpt_dir.glob("ckpt_*.pt"):
         if old.name != name:
             old.unlink(missing_ok=True)
+    if snapshot:
+        atomic_write_bytes(Path(run_dir) / SNAPSHOT_DIR / name, buffer.getbuffer())
     return ckpt_dir / name
 
 
@@ -70,9 +79,20 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 
 
 def run_dir_of(checkpoint_file: Path) -> Path:
-    """The run directory that holds ``checkpoints/ckpt_*.pt``."""
+    """The run directory that holds ``checkpoints/ckpt_*.pt`` or ``snapshots/ckpt_*.pt`` (its replay, config)."""
     checkpoint_file = Path(checkpoint_file)
-    return checkpoint_file.parent.parent if checkpoint_file.parent.name == CHECKPOINT_DIR else checkpoint_file.parent
+    in_run = checkpoint_file.parent.name in (CHECKPOINT_DIR, SNAPSHOT_DIR)
+    return checkpoint_file.parent.parent if in_run else checkpoint_file.parent
+
+
+def default_eval_dir(checkpoint_file: Path) -> Path:
+    """Where ``simreal evaluate`` writes eval.json and eval.md by default: the run directory for its latest
+    checkpoint (or a loose .pt file's folder), ``snapshots/ckpt_{step}/`` for a snapshot, so that evaluating
+    earlier points of a run never replaces the final evaluation or each other's."""
+    checkpoint_file = Path(checkpoint_file)
+    if checkpoint_file.parent.name == SNAPSHOT_DIR:
+        return checkpoint_file.parent / checkpoint_file.stem
+    return run_dir_of(checkpoint_file)
 
 
 def env_camera(env: Any) -> dict[str, Any] | None:

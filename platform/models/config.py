@@ -286,6 +286,10 @@ class LoopConfig:
     """Override of the env's 200-step truncation (None keeps the env's)."""
     checkpoint_every_episodes: int = 1
     """Write a checkpoint every this many training episodes (also after prefill and after pretraining)."""
+    keep_checkpoint_every_episodes: int = 0
+    """Also keep, as ``snapshots/ckpt_{step}.pt``, each checkpoint written when the training episodes are a multiple
+    of this (the one after pretraining included): the run at earlier points, for ``simreal evaluate`` and
+    scripts/diagnose_stall.py; 0 keeps only the latest (not in the paper). Runs resume from the latest only."""
     log_every_updates: int = 50
     """Average and log update metrics every this many updates."""
     action_noise_beta: float = 0.0
@@ -309,7 +313,7 @@ class LoopConfig:
         _positive(self, "seq_len", "batch_size", "eval_every_episodes", "replay_capacity_steps",
                   "checkpoint_every_episodes", "log_every_updates")
         _non_negative(self, "prefill_episodes", "pretrain_updates", "updates_per_episode", "train_episodes",
-                      "eval_episodes")
+                      "eval_episodes", "keep_checkpoint_every_episodes")
         if self.max_episode_steps is not None and self.max_episode_steps <= 0:
             raise ValueError(f"LoopConfig.max_episode_steps must be > 0 or None, got {self.max_episode_steps=}")
         beta = self.action_noise_beta

@@ -30,7 +30,7 @@ from simreal.constants import WORLDS
 from .action_noise import EpisodeNoise
 from .agent_base import Agent
 from .agents import make_agent
-from .checkpoint import atomic_write_text, check_same_camera, env_camera, find_checkpoint, run_dir_of
+from .checkpoint import atomic_write_text, check_same_camera, default_eval_dir, env_camera, find_checkpoint
 from .config import Config
 from .rollout import EpisodeStats, episode_seed, run_episode
 from .train import env_factory, noise_horizon
@@ -41,7 +41,7 @@ class EvalArgs:
     """``simreal evaluate``: run a checkpoint's policy (no exploration noise) and print the paper's table."""
 
     checkpoint: Path = Path("runs/train")
-    """Run directory (uses checkpoints/latest.json) or a checkpoint .pt file."""
+    """Run directory (uses checkpoints/latest.json) or a checkpoint .pt file (e.g. a kept snapshots/ckpt_*.pt)."""
     env: str | None = None
     """Gymnasium id; None: the env the checkpoint was trained on."""
     episodes: int = 20
@@ -59,7 +59,7 @@ class EvalArgs:
     failure_return_below: float = 90.0
     """An episode with a return below this counts as a failure (paper III-C)."""
     out_dir: Path | None = None
-    """Where eval.json and eval.md go; None: the checkpoint's run directory."""
+    """Where eval.json and eval.md go; None: the checkpoint's run directory (snapshots/ckpt_{step}/ for a snapshot)."""
 
     def __post_init__(self) -> None:
         if self.episodes <= 0:
@@ -247,7 +247,7 @@ def run_evaluate(args: EvalArgs) -> dict[str, Any]:
     table = format_table(summary, ckpt["agent"])
     print(f"{ckpt['agent']} on {env_id} ({args.episodes} episodes, checkpoint {ckpt['_file']})")
     print(table)
-    out_dir = Path(args.out_dir) if args.out_dir is not None else run_dir_of(Path(ckpt["_file"]))
+    out_dir = Path(args.out_dir) if args.out_dir is not None else default_eval_dir(Path(ckpt["_file"]))
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "eval.json", json.dumps(summary, indent=2))
     atomic_write_text(out_dir / "eval.md", f"# {ckpt['agent']} on {env_id}\n\n{table}\n")

@@ -301,7 +301,9 @@ class Trainer:
             "replay": manifest,
             "metrics_bytes": metrics_bytes,
         }
-        path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload)
+        keep = self.cfg.loop.keep_checkpoint_every_episodes
+        snapshot = keep > 0 and self.counters["train_episodes"] % keep == 0
+        path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload, snapshot=snapshot)
         Replay.prune(self.run_dir / REPLAY_DIR, manifest["episode_ids"])
         return path
 
