@@ -279,6 +279,31 @@ def test_prior_ensemble_trains_only_its_own_part_and_fits_the_data():
     assert float((mean_after - target).abs().mean()) < 0.05
 
 
+def test_diagnose_stall_reads_a_kept_snapshot_with_its_own_replay(tmp_path):
+    """diagnose_stall.py on a snapshots/ckpt_*.pt of a run kept with loop.keep_checkpoint_every_episodes: the
+    snapshot's weights and the replay its manifest names (the episodes stored when it was written, read from the
+    run directory above it), not the latest checkpoint's."""
+    import subprocess
+
+    from simreal.data.collect import CollectArgs, run_collect
+    from simreal.models.checkpoint import load_checkpoint
+    from simreal.models.train import TrainArgs, run_train
+
+    run_dir, expert = tmp_path / "run", tmp_path / "expert"
+    run_train(TrainArgs(env="simreal/Reach-sim-v0", agent="daydreaming", preset="smoke", run_dir=run_dir,
+                        progress=False, num_threads=1, set=("loop.keep_checkpoint_every_episodes=2",)))
+    run_collect(CollectArgs(env="simreal/Reach-sim-v0", out=expert, episodes=2, seed=500, max_episode_steps=20,
+                            progress=False))
+    first = min((run_dir / "snapshots").glob("ckpt_*.pt"))  # after pretraining: the prefill episodes only
+    kept, latest = load_checkpoint(first), load_checkpoint(run_dir)
+    assert kept["counters"]["train_episodes"] == 0 < latest["counters"]["train_episodes"]
+    out = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(first), str(expert), "--threads", "1"],
+                         capture_output=True, text=True, check=True).stdout
+    assert f"checkpoint {first}" in out
+    episodes = int(re.search(r"^replay: \d+ frames in (\d+) episodes", out, re.M).group(1))
+    assert episodes == len(kept["replay"]["episode_ids"]) < len(latest["replay"]["episode_ids"])
+
+
 def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     """scripts/probe_ee.py and scripts/diagnose_stall.py end to end on a real smoke run and 4 recorded expert
     episodes. The probe's 'training mean' row (predicting the even episodes' mean EE for the odd episodes) is
