@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from simreal.models import EvalArgs, TrainArgs, load_policy, run_evaluate, run_train
-from simreal.models.checkpoint import load_checkpoint
+from simreal.models.checkpoint import load_checkpoint, save_checkpoint
 
 torch.set_num_threads(1)
 
@@ -184,14 +184,27 @@ def test_kill_9_then_resume_keeps_replay_and_counters(tmp_path):
     assert [r["step"] for r in rows] == sorted(r["step"] for r in rows)
 
 
-def test_kept_snapshots_are_the_run_at_earlier_points_and_evaluate_beside_themselves(tmp_path):
+def test_kept_snapshots_are_the_run_at_earlier_points_and_evaluate_beside_themselves(tmp_path, monkeypatch):
     """loop.keep_checkpoint_every_episodes=2: snapshots/ keeps the checkpoints after pretraining and after every
     second training episode, each the run as it stood then (bit for bit the latest checkpoint of the same run
-    stopped there); later checkpoints and a resume leave them in place; evaluating a snapshot writes its own
+    stopped there), and writes no other (not the one after prefill, which the one after pretraining would
+    overwrite); later checkpoints and a resume leave them in place; evaluating a snapshot writes its own
     eval.json beside it and leaves the run's alone; a negative period is refused, naming the field."""
+    import simreal.models.train as train_module
+
     keep = ("loop.keep_checkpoint_every_episodes=2",)
     run_dir = tmp_path / "kept"
+    saves: list[tuple[int, int, bool]] = []  # (train episodes, pretraining updates, snapshot) of each checkpoint
+
+    def recording_save(run_dir, step, payload, snapshot=False):
+        saves.append((payload["counters"]["train_episodes"], payload["counters"]["pretrain_updates"], snapshot))
+        return save_checkpoint(run_dir, step, payload, snapshot)
+
+    monkeypatch.setattr(train_module, "save_checkpoint", recording_save)
     run_train(smoke_args(run_dir, train_episodes=3, set=keep))
+    monkeypatch.undo()
+    # smoke: prefill, 2 pretraining updates, then a checkpoint every training episode
+    assert saves == [(0, 0, False), (0, 2, True), (1, 2, False), (2, 2, True), (3, 2, False)]
     snaps = sorted((run_dir / "snapshots").glob("ckpt_*.pt"))
     kept = [load_checkpoint(p) for p in snaps]
     assert [c["counters"]["train_episodes"] for c in kept] == [0, 2]

@@ -301,8 +301,12 @@ class Trainer:
             "replay": manifest,
             "metrics_bytes": metrics_bytes,
         }
-        keep = self.cfg.loop.keep_checkpoint_every_episodes
-        snapshot = keep > 0 and self.counters["train_episodes"] % keep == 0
+        loop = self.cfg.loop
+        # The checkpoint after prefill is no snapshot when pretraining follows: the one after pretraining has the
+        # same env steps, so the same snapshot name, and would only overwrite it.
+        snapshot = (loop.keep_checkpoint_every_episodes > 0
+                    and self.counters["train_episodes"] % loop.keep_checkpoint_every_episodes == 0
+                    and self.counters["pretrain_updates"] >= loop.pretrain_updates)
         path = save_checkpoint(self.run_dir, int(self.counters["env_steps"]), payload, snapshot=snapshot)
         Replay.prune(self.run_dir / REPLAY_DIR, manifest["episode_ids"])
         return path
