@@ -43,6 +43,13 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    the same replay states, one line each: the bonus at 0-1 cm against 2-4 cm. How much of the contrast is the draw's?
    ``--count-tables K`` makes every fresh table an LSH ensemble of K tables (``behavior.count_tables``): does the
    mean of K draws' bonuses hold the contrast steadier?
+9. ``--imagined``: imagined rollouts (``behavior.imag_horizon`` steps of the actor's sampled actions, as in
+   training) from every posterior state of the datasets, by the start's EE-goal distance: the reward head and the
+   count bonus (section 8's table) at the start and over the imagined steps, the share of imagined states in
+   cells no table has counted (bonus 1), the lambda-return of eq. (8) from the start, and the EE-goal distance a
+   ridge probe (probe_ee.py's, fit on the datasets' even episodes) reads at the start and after the last imagined
+   step. The actor is trained on these rollouts, not on the recorded states of section 8: is the bonus it sees
+   there as flat, and does its imagination from each band head for the goal?
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ import torch
 from torch import nn
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from probe_ee import episode_features  # noqa: E402  (sibling script)
+from probe_ee import episode_features, ridge_fit, ridge_predict  # noqa: E402  (sibling scripts)
 
 import simreal.sim  # noqa: E402,F401  (registers the envs)
 from simreal import constants as C  # noqa: E402
@@ -68,6 +75,7 @@ from simreal.data import EpisodeDataset  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
 from simreal.models.explore import Disagreement, LatentCounts, ensemble_targets  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
+from simreal.models.rssm import RSSMState  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR, run_dir_of  # noqa: E402
 from simreal.models.config import LoopConfig  # noqa: E402
 from simreal.models.train import to_torch_batch  # noqa: E402
@@ -109,17 +117,22 @@ def priority_pool(replay: Replay, quantile: float, priority: float) -> None:
 @torch.no_grad()
 def dataset_states(agent, datasets: list[str]) -> dict[str, np.ndarray]:
     """Every frame but each episode's first (which has no reward) of the datasets: EE-goal distance, true reward,
-    the posterior model state s_t (N, F), the reward head's prediction and the critic's value."""
+    the posterior model state s_t (N, F), the reward head's prediction, the critic's value, the true EE and goal
+    positions (N, 3) and the frame's episode (its index over all the datasets, in order)."""
     keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
-    out: dict[str, list[np.ndarray]] = {"dist": [], "reward": [], "state": [], "reward_hat": [], "value": []}
+    out: dict[str, list[np.ndarray]] = {"dist": [], "reward": [], "state": [], "reward_hat": [], "value": [],
+                                        "ee": [], "goal": [], "episode": []}
+    episode = 0
     for path in datasets:
         for ep in EpisodeDataset.open(path).iter_episodes(keys=keys):
             _, state, r_hat, _ = episode_features(agent, ep)
             v = agent.critic(torch.as_tensor(state)).reshape(len(state)).numpy()
-            d = np.linalg.norm(np.asarray(ep[C.KEY_EE_POS_TRUE]) - np.asarray(ep[C.KEY_GOAL_POS]), axis=1)
+            ee, goal = np.asarray(ep[C.KEY_EE_POS_TRUE]), np.asarray(ep[C.KEY_GOAL_POS])
+            d = np.linalg.norm(ee - goal, axis=1)
             for key, x in (("dist", d), ("reward", ep[C.KEY_REWARD]), ("state", state), ("reward_hat", r_hat),
-                           ("value", v)):
+                           ("value", v), ("ee", ee), ("goal", goal), ("episode", np.full(len(d), episode))):
                 out[key].append(np.asarray(x)[1:])
+            episode += 1
     return {key: np.concatenate(x) for key, x in out.items()}
 
 
@@ -244,26 +257,33 @@ def fresh_count_table(cfg, feats: torch.Tensor, batch_frames: int, tables: int |
     return table
 
 
-@torch.no_grad()
-def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
-                            replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int,
-                            draws: int = 0, tables: int | None = None) -> None:
-    """Section 8: the count bonus of the run's own table (``behavior.count_scale > 0``), or of a fresh one with
-    the run's sizes that counts ``replay_states()`` in batches of ``batch_frames`` frames, by distance band; then
-    ``draws`` more fresh tables (torch seeds 100, 101, ...), the bonus at 0-1 cm against 2-4 cm for each. The
-    fresh tables hold ``tables`` tables each (an LSH ensemble; default the run's ``count_tables``)."""
+def count_table_of(agent, replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int,
+                   tables: int | None = None) -> LatentCounts:
+    """The run's own count table (``behavior.count_scale > 0``), or a fresh one with the run's sizes (``tables``
+    tables, default the run's) that has counted ``replay_states()`` in batches of ``batch_frames`` frames; says
+    which."""
     cfg = agent.ac_cfg
     tables = tables or cfg.count_tables
-    table = agent.counter
-    if table is None:
-        feats, _ = replay_states()
-        table = fresh_count_table(cfg, feats, batch_frames, tables)
-        print(f"a fresh count table ({tables} x {cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
-              f"2^{cfg.count_bits} entries each, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
-              f"batches of {batch_frames}")
-    else:
-        print(f"the run's own count table (count_scale = {cfg.count_scale:g}, {table.tables} table(s); "
-              f"{int(table.updates)} batches counted)")
+    if agent.counter is not None:
+        print(f"the run's own count table (count_scale = {cfg.count_scale:g}, {agent.counter.tables} table(s); "
+              f"{int(agent.counter.updates)} batches counted)")
+        return agent.counter
+    feats, _ = replay_states()
+    print(f"a fresh count table ({tables} x {cfg.count_dims} projections, cells {cfg.count_width:g} std wide, "
+          f"2^{cfg.count_bits} entries each, decay {cfg.count_decay:g}) counting {len(feats)} replay states in "
+          f"batches of {batch_frames}")
+    return fresh_count_table(cfg, feats, batch_frames, tables)
+
+
+@torch.no_grad()
+def count_bonus_by_distance(agent, states: dict[str, np.ndarray], table: LatentCounts,
+                            replay_states: Callable[[], tuple[torch.Tensor, torch.Tensor]], batch_frames: int,
+                            draws: int = 0, tables: int | None = None) -> None:
+    """Section 8: the count bonus of ``table`` (:func:`count_table_of`'s) by distance band; then ``draws`` more
+    fresh tables (torch seeds 100, 101, ...) counting ``replay_states()``, the bonus at 0-1 cm against 2-4 cm for
+    each. The fresh tables hold ``tables`` tables each (an LSH ensemble; default the run's ``count_tables``)."""
+    cfg = agent.ac_cfg
+    tables = tables or cfg.count_tables
     print(f"cells holding a count >= 1: {int(table.occupied_cells())} of {table.counts.numel()}")
     x = torch.as_tensor(states["state"])
     bonus = table.intrinsic_reward(x)
@@ -288,6 +308,68 @@ def count_bonus_by_distance(agent, states: dict[str, np.ndarray],
         b = fresh_count_table(cfg, feats, batch_frames, tables).intrinsic_reward(x).numpy()
         print(f"draw {k} (torch seed {100 + k}): {b[goal].mean():.3f} against {b[shell].mean():.3f}, "
               f"ratio {b[goal].mean() / b[shell].mean():.2f}")
+
+
+def imagined_rollouts(agent, feats: torch.Tensor, table: LatentCounts, chunk: int = 1024,
+                      ) -> dict[str, np.ndarray]:
+    """Section 9's rollouts: :meth:`imagine` (the actor's sampled actions, eq. (7b), through the prior, eqs. (1a),
+    (1b)) for ``behavior.imag_horizon`` steps from each state of ``feats`` (N, F), ``chunk`` starts at a time.
+    Returns, per start: the reward head's mean over the imagined steps (eq. (4)), ``table``'s count bonus at the
+    start and its mean over the imagined steps, the share of imagined steps in cells no table has counted, the
+    lambda-return from the start (eq. (8), the run's own reward: its bonuses included) and the last imagined
+    features (N, F)."""
+    rssm, horizon = agent.world_model.rssm, agent.ac_cfg.imag_horizon
+    out: dict[str, list[torch.Tensor]] = {"imag_reward_hat": [], "start_bonus": [], "imag_bonus": [],
+                                          "imag_uncounted": [], "lambda_return": [], "last": []}
+    for start in range(0, len(feats), chunk):
+        f = feats[start:start + chunk]
+        with torch.enable_grad():  # imagine() differentiates through the dynamics under actor_grad='dynamics'
+            imag = agent.imagine(RSSMState(f[:, :rssm.deter_dim], f[:, rssm.deter_dim:]), horizon)
+        with torch.no_grad():
+            x = imag["features"].detach()  # (H+1, n, F)
+            reward_hat, _ = agent.world_model.heads(x[1:])  # (H, n)
+            _, _, target, _ = agent.imagined_targets(x)
+            bonus = table.intrinsic_reward(x)  # (H+1, n)
+            for key, v in (("imag_reward_hat", reward_hat.mean(0)), ("start_bonus", bonus[0]),
+                           ("imag_bonus", bonus[1:].mean(0)), ("imag_uncounted", (bonus[1:] == 1.0).float().mean(0)),
+                           ("lambda_return", target[0]), ("last", x[-1])):
+                out[key].append(v)
+    return {key: torch.cat(v).numpy() for key, v in out.items()}
+
+
+def imagined_by_distance(agent, states: dict[str, np.ndarray], table: LatentCounts, alpha: float = 10.0,
+                         seed: int = 0) -> None:
+    """Section 9: :func:`imagined_rollouts` from every posterior state of the datasets (torch seeded to ``seed``
+    for the actor's samples), by the start's EE-goal distance, beside the EE-goal distance that a ridge probe of
+    the EE position (probe_ee.py's, penalty ``alpha``, fit on the datasets' even episodes) reads at the start and
+    after the last imagined step. The probe's error on the odd episodes' recorded states is printed first: an
+    imagined distance is no better than that (and worse where imagination leaves the recorded states)."""
+    x = torch.as_tensor(states["state"])
+    even = states["episode"] % 2 == 0
+    if even.all() or not even.any():
+        print("no imagined distances: the probe needs at least two episodes (it is fit on the even ones)")
+        return
+    probe = ridge_fit(states["state"][even], states["ee"][even], alpha)
+    held_out = np.linalg.norm(ridge_predict(probe, states["state"][~even]) - states["ee"][~even], axis=1)
+    print(f"EE probe (ridge, penalty {alpha:g}, {int(even.sum())} frames of the even episodes): error on the "
+          f"odd episodes' {int((~even).sum())} recorded states {100 * np.median(held_out):.2f} cm median, "
+          f"{100 * held_out.mean():.2f} cm mean")
+    torch.manual_seed(seed)
+    r = imagined_rollouts(agent, x, table)
+    d_start = np.linalg.norm(ridge_predict(probe, states["state"]) - states["goal"], axis=1)
+    d_last = np.linalg.norm(ridge_predict(probe, r["last"]) - states["goal"], axis=1)
+    horizon = agent.ac_cfg.imag_horizon
+    print(f"{len(x)} rollouts of {horizon} imagined steps; bonus: the count bonus of the table above, unscaled "
+          f"(the run's count_scale {agent.ac_cfg.count_scale:g}); uncounted: the imagined steps in cells no table "
+          f"has counted; probe distances in cm")
+    print_by_distance(states["dist"], {"reward head": (states["reward_hat"], ".3f"),
+                                       "imagined reward head": (r["imag_reward_hat"], ".3f"),
+                                       "bonus": (r["start_bonus"], ".3f"),
+                                       "imagined bonus": (r["imag_bonus"], ".3f"),
+                                       "uncounted %": (100 * r["imag_uncounted"], ".1f"),
+                                       "lambda-return": (r["lambda_return"], ".2f"),
+                                       "probe distance": (100 * d_start, ".2f"),
+                                       f"after {horizon} steps": (100 * d_last, ".2f")})
 
 
 @torch.no_grad()
@@ -415,6 +497,9 @@ def main() -> None:
     ap.add_argument("--count-tables", type=int, default=0, metavar="K",
                     help="section 8: the fresh tables are LSH ensembles of K tables (default: the run's "
                          "behavior.count_tables; needs --count-table)")
+    ap.add_argument("--imagined", action="store_true",
+                    help="section 9: reward head, count bonus and probed EE-goal distance along imagined rollouts "
+                         "from the datasets' states (the run's count table, or a fresh one as in section 8)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
@@ -454,7 +539,7 @@ def main() -> None:
     if args.noise_sigmas:
         print("\n## 5. pink action noise on the policy's mean, real env")
         noise_coverage(agent, ckpt["meta"]["env"], args.noise_sigmas)
-    # sections 6, 7 and 8 fit to the same replay states, sampled once (and only if one of them needs them)
+    # sections 6, 7, 8 and 9 use the same replay states, sampled once (and only if one of them needs them)
     replay_states = functools.cache(lambda: replay_reward_states(agent, replay, cfg["loop"]["batch_size"],
                                                                  cfg["loop"]["seq_len"], batches=120, seed=0))
     if args.reward_ensemble:
@@ -463,10 +548,16 @@ def main() -> None:
     if args.ensemble_priors:
         print("\n## 7. reward ensembles with randomised prior functions, fit to the replay (posterior states of the datasets)")
         prior_ensembles_by_distance(agent, states, replay_states, args.ensemble_priors, args.ensemble_steps)
+    # sections 8 and 9 read the same count table (the run's, or one fresh table drawn once)
+    batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
+    count_table = functools.cache(lambda: count_table_of(agent, replay_states, batch_frames, args.count_tables))
     if args.count_table:
         print("\n## 8. the count bonus by EE-goal distance (posterior states of the datasets)")
-        batch_frames = cfg["loop"]["batch_size"] * cfg["loop"]["seq_len"]  # a training batch's, as the run counts
-        count_bonus_by_distance(agent, states, replay_states, batch_frames, args.count_draws, args.count_tables)
+        count_bonus_by_distance(agent, states, count_table(), replay_states, batch_frames, args.count_draws,
+                                args.count_tables)
+    if args.imagined:
+        print("\n## 9. imagined rollouts by the start's EE-goal distance (from the posterior states of the datasets)")
+        imagined_by_distance(agent, states, count_table())
 
 
 if __name__ == "__main__":

@@ -279,6 +279,55 @@ def test_prior_ensemble_trains_only_its_own_part_and_fits_the_data():
     assert float((mean_after - target).abs().mean()) < 0.05
 
 
+def test_imagined_rollouts_start_at_the_posterior_states_and_read_the_table(smoke_run):
+    """scripts/diagnose_stall.py's section 9 rollouts on a real smoke run's agent and replay: from posterior states
+    given as features, they end where the agent's own imagine() from those RSSM states ends (torch seeded alike,
+    one chunk), so the features are split into h_t and z_t right; the bonus at the start is the table's at those
+    states; a table that has counted nothing gives bonus 1 and every imagined step uncounted, one that has counted
+    the start states a start bonus of at most 1 / sqrt(2); chunks of 5 starts change only the actor's draws."""
+    import numpy as np
+    import torch
+
+    from simreal.models.checkpoint import REPLAY_DIR, load_checkpoint
+    from simreal.models.evaluate import load_agent
+    from simreal.models.explore import LatentCounts
+    from simreal.models.replay import Replay
+    from simreal.models.train import to_torch_batch
+
+    diag = load_script("diagnose_stall")
+    agent, ckpt = load_agent(smoke_run)
+    agent.eval()
+    replay = Replay.load(smoke_run / REPLAY_DIR, load_checkpoint(smoke_run)["replay"], agent.action_dim)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        _, post, _ = agent.world_model.loss(to_torch_batch(replay.sample_sequences(2, 8)))
+    start = post.flatten()
+    feats = start.features()  # (16, F)
+    horizon = agent.ac_cfg.imag_horizon
+    empty = LatentCounts(feats.shape[-1], 10, 0.99, 6, 1.0)
+    torch.manual_seed(1)
+    r = diag.imagined_rollouts(agent, feats, empty, chunk=len(feats))
+    torch.manual_seed(1)
+    with torch.enable_grad():
+        own = agent.imagine(start, horizon)["features"].detach()
+    torch.testing.assert_close(torch.as_tensor(r["last"]), own[-1])
+    _, _, target, _ = agent.imagined_targets(own)
+    np.testing.assert_allclose(r["lambda_return"], target[0].detach().numpy(), rtol=1e-5, atol=1e-5)
+    assert np.all(r["start_bonus"] == 1.0) and np.all(r["imag_bonus"] == 1.0) and np.all(r["imag_uncounted"] == 1.0)
+    counted = LatentCounts(feats.shape[-1], 10, 0.99, 6, 1.0)
+    counted.update(feats)
+    torch.manual_seed(1)
+    c = diag.imagined_rollouts(agent, feats, counted, chunk=len(feats))
+    np.testing.assert_array_equal(c["start_bonus"], counted.intrinsic_reward(feats).numpy())
+    assert np.all(c["start_bonus"] <= 2 ** -0.5 + 1e-6)
+    assert np.all((0.0 <= c["imag_uncounted"]) & (c["imag_uncounted"] <= 1.0))
+    torch.testing.assert_close(torch.as_tensor(c["last"]), own[-1])  # the table does not touch the rollout
+    chunked = diag.imagined_rollouts(agent, feats, counted, chunk=5)
+    assert {k: v.shape for k, v in chunked.items()} == {k: v.shape for k, v in c.items()}
+    np.testing.assert_array_equal(chunked["start_bonus"], c["start_bonus"])
+    assert r["last"].shape == (len(feats), feats.shape[-1]) and r["imag_reward_hat"].shape == (len(feats),)
+
+
 def test_diagnose_stall_reads_a_kept_snapshot_with_its_own_replay(tmp_path):
     """diagnose_stall.py on a snapshots/ckpt_*.pt of a run kept with loop.keep_checkpoint_every_episodes: the
     snapshot's weights and the replay its manifest names (the episodes stored when it was written, read from the
@@ -336,7 +385,7 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert any(line.startswith("| state (") for line in out.stdout.splitlines())
     diag_run = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert),
                                "--threads", "1", "--reward-ensemble", "--ensemble-priors", "1", "--ensemble-steps", "300",
-                               "--count-table", "--count-draws", "2", "--count-tables", "2"],
+                               "--count-table", "--count-draws", "2", "--count-tables", "2", "--imagined"],
                               capture_output=True, text=True, check=True)
     assert "not writable" not in diag_run.stderr
     diag = diag_run.stdout
@@ -357,6 +406,21 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     for _, _, goal, shell, ratio in draws:  # the ratio is the two printed means' (to their rounding)
         assert 0.0 < float(goal) <= 1.0 and 0.0 < float(shell) <= 1.0
         assert float(ratio) == pytest.approx(float(goal) / float(shell), abs=0.01 + 0.002 * float(ratio))
+    # section 9: the same fresh table (drawn once, for both sections), imagined rollouts from every dataset state
+    assert diag.count("a fresh count table (") == 1
+    probe = re.search(r"EE probe \(ridge, penalty 10, (\d+) frames of the even episodes\): error on the odd episodes' "
+                      r"(\d+) recorded states ([\d.]+) cm median", diag.split("## 9.")[1])
+    assert probe is not None, diag.split("## 9.")[1]
+    assert int(probe.group(1)) + int(probe.group(2)) == 4 * 20  # 4 expert episodes of 20 frames after the first
+    assert f"{4 * 20} rollouts of 4 imagined steps" in diag  # smoke: behavior.imag_horizon = 4
+    header = ("| EE-goal distance cm | frames | reward head | imagined reward head | bonus | imagined bonus | "
+              "uncounted % | lambda-return | probe distance | after 4 steps |")
+    rows = [r for r in diag.split("## 9.")[1].split(header)[1].strip().splitlines()[1:] if r.startswith("|")]
+    assert rows and sum(int(r.split("|")[2]) for r in rows) == 4 * 20
+    for r in rows:
+        _, _, _, _, bonus, imagined, uncounted, ret, d0, d1 = (c.strip() for c in r.strip("|").split("|"))
+        assert 0.0 < float(bonus) <= 1.0 and 0.0 < float(imagined) <= 1.0 and 0.0 <= float(uncounted) <= 100.0
+        assert np.isfinite(float(ret)) and float(d0) >= 0.0 and float(d1) >= 0.0
     assert "## 1. replay coverage" in diag and "| EE-goal distance cm | frames | true reward | reward head |" in diag
     # the reward-prioritised pool, recomputed from the replay's episode files (the smoke run's priority is 0)
     from simreal.models.checkpoint import REPLAY_DIR
