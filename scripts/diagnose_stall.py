@@ -48,8 +48,10 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    count bonus (section 8's table) at the start and over the imagined steps, the share of imagined states in
    cells no table has counted (bonus 1), the lambda-return of eq. (8) from the start, and the EE-goal distance a
    ridge probe (probe_ee.py's, fit on the datasets' even episodes) reads at the start and after the last imagined
-   step. The actor is trained on these rollouts, not on the recorded states of section 8: is the bonus it sees
-   there as flat, and does its imagination from each band head for the goal?
+   step, with that probe's error on held-out recorded states and on states imagined with the recorded actions (the
+   true EE as many frames later is known there). The actor is trained on these rollouts, not on the recorded
+   states of section 8: is the bonus it sees there as flat, and does its imagination from each band head for the
+   goal?
 """
 
 from __future__ import annotations
@@ -118,10 +120,11 @@ def priority_pool(replay: Replay, quantile: float, priority: float) -> None:
 def dataset_states(agent, datasets: list[str]) -> dict[str, np.ndarray]:
     """Every frame but each episode's first (which has no reward) of the datasets: EE-goal distance, true reward,
     the posterior model state s_t (N, F), the reward head's prediction, the critic's value, the true EE and goal
-    positions (N, 3) and the frame's episode (its index over all the datasets, in order)."""
+    positions (N, 3), the recorded action (N, A; frame t holds a_{t-1}) and the frame's episode (its index over all
+    the datasets, in order)."""
     keys = [C.KEY_IMAGE, C.KEY_ACTION, C.KEY_IS_FIRST, C.KEY_EE_POS_TRUE, C.KEY_REWARD, C.KEY_GOAL_POS]
     out: dict[str, list[np.ndarray]] = {"dist": [], "reward": [], "state": [], "reward_hat": [], "value": [],
-                                        "ee": [], "goal": [], "episode": []}
+                                        "ee": [], "goal": [], "action": [], "episode": []}
     episode = 0
     for path in datasets:
         for ep in EpisodeDataset.open(path).iter_episodes(keys=keys):
@@ -130,7 +133,8 @@ def dataset_states(agent, datasets: list[str]) -> dict[str, np.ndarray]:
             ee, goal = np.asarray(ep[C.KEY_EE_POS_TRUE]), np.asarray(ep[C.KEY_GOAL_POS])
             d = np.linalg.norm(ee - goal, axis=1)
             for key, x in (("dist", d), ("reward", ep[C.KEY_REWARD]), ("state", state), ("reward_hat", r_hat),
-                           ("value", v), ("ee", ee), ("goal", goal), ("episode", np.full(len(d), episode))):
+                           ("value", v), ("ee", ee), ("goal", goal), ("action", ep[C.KEY_ACTION]),
+                           ("episode", np.full(len(d), episode))):
                 out[key].append(np.asarray(x)[1:])
             episode += 1
     return {key: np.concatenate(x) for key, x in out.items()}
@@ -337,13 +341,36 @@ def imagined_rollouts(agent, feats: torch.Tensor, table: LatentCounts, chunk: in
     return {key: torch.cat(v).numpy() for key, v in out.items()}
 
 
+@torch.no_grad()
+def open_loop_probe_error(agent, states: dict[str, np.ndarray], probe, horizon: int, chunk: int = 1024,
+                          ) -> np.ndarray:
+    """The error (M,) in metres of ``probe``'s EE position read ``horizon`` imagined steps on (the prior, eqs. (1a),
+    (1b), z sampled) from each dataset state whose episode has ``horizon`` more frames, fed the actions the episode
+    recorded next, against the true EE position that many frames later: how far section 9's probed distances can
+    be trusted on imagined states (``horizon`` = 0 is the probe's error on the recorded states themselves)."""
+    rssm, episode = agent.world_model.rssm, states["episode"]
+    starts = np.arange(len(episode) - horizon)
+    starts = starts[episode[starts + horizon] == episode[starts]]  # frames are contiguous within an episode
+    errors = []
+    for first in range(0, len(starts), chunk):
+        i = starts[first:first + chunk]
+        f = torch.as_tensor(states["state"][i])
+        state = RSSMState(f[:, :rssm.deter_dim], f[:, rssm.deter_dim:])
+        for k in range(1, horizon + 1):  # frame t + k holds a_{t+k-1}, the action taken after frame t + k - 1
+            state, _ = rssm.imagine_step(state, torch.as_tensor(states["action"][i + k], dtype=torch.float32))
+        ee_hat = ridge_predict(probe, state.features().numpy())
+        errors.append(np.linalg.norm(ee_hat - states["ee"][i + horizon], axis=1))
+    return np.concatenate(errors) if errors else np.empty(0)
+
+
 def imagined_by_distance(agent, states: dict[str, np.ndarray], table: LatentCounts, alpha: float = 10.0,
                          seed: int = 0) -> None:
     """Section 9: :func:`imagined_rollouts` from every posterior state of the datasets (torch seeded to ``seed``
     for the actor's samples), by the start's EE-goal distance, beside the EE-goal distance that a ridge probe of
     the EE position (probe_ee.py's, penalty ``alpha``, fit on the datasets' even episodes) reads at the start and
-    after the last imagined step. The probe's error on the odd episodes' recorded states is printed first: an
-    imagined distance is no better than that (and worse where imagination leaves the recorded states)."""
+    after the last imagined step. The probe's error is printed first, on the odd episodes' recorded states and
+    (:func:`open_loop_probe_error`) on states imagined with the recorded actions: a probed imagined distance is
+    no better than those."""
     x = torch.as_tensor(states["state"])
     even = states["episode"] % 2 == 0
     if even.all() or not even.any():
@@ -354,11 +381,19 @@ def imagined_by_distance(agent, states: dict[str, np.ndarray], table: LatentCoun
     print(f"EE probe (ridge, penalty {alpha:g}, {int(even.sum())} frames of the even episodes): error on the "
           f"odd episodes' {int((~even).sum())} recorded states {100 * np.median(held_out):.2f} cm median, "
           f"{100 * held_out.mean():.2f} cm mean")
+    horizon = agent.ac_cfg.imag_horizon
     torch.manual_seed(seed)
+    open_loop = open_loop_probe_error(agent, states, probe, horizon)
+    if len(open_loop):
+        print(f"the same probe {horizon} imagined steps on, fed the recorded next actions, against the true EE "
+              f"{horizon} frames later: {100 * np.median(open_loop):.2f} cm median, {100 * open_loop.mean():.2f} cm "
+              f"mean over {len(open_loop)} starts")
+    else:
+        print(f"no open-loop check: no episode has {horizon} frames after a start")
+    torch.manual_seed(seed)  # the rollouts' draws whether or not the check above drew any
     r = imagined_rollouts(agent, x, table)
     d_start = np.linalg.norm(ridge_predict(probe, states["state"]) - states["goal"], axis=1)
     d_last = np.linalg.norm(ridge_predict(probe, r["last"]) - states["goal"], axis=1)
-    horizon = agent.ac_cfg.imag_horizon
     print(f"{len(x)} rollouts of {horizon} imagined steps; bonus: the count bonus of the table above, unscaled "
           f"(the run's count_scale {agent.ac_cfg.count_scale:g}); uncounted: the imagined steps in cells no table "
           f"has counted; probe distances in cm")

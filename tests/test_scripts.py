@@ -328,6 +328,43 @@ def test_imagined_rollouts_start_at_the_posterior_states_and_read_the_table(smok
     assert r["last"].shape == (len(feats), feats.shape[-1]) and r["imag_reward_hat"].shape == (len(feats),)
 
 
+def test_open_loop_probe_error_starts_only_where_the_episode_goes_on(smoke_run):
+    """scripts/diagnose_stall.py's open-loop check of section 9's probe: with horizon 0 it is the probe's error on
+    the states themselves; with horizon H it starts only from frames with H more frames in the same episode (none
+    when no episode is that long), and compares with the true EE H frames later."""
+    import numpy as np
+    import torch
+
+    from simreal.models.evaluate import load_agent
+
+    diag = load_script("diagnose_stall")
+    agent, _ = load_agent(smoke_run)
+    agent.eval()
+    rng = np.random.default_rng(0)
+    feats = agent.world_model.rssm.feature_dim
+    episode = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])  # episodes of 3, 2 and 4 frames
+    states = {"state": rng.normal(size=(9, feats)).astype(np.float32), "ee": rng.normal(size=(9, 3)),
+              "action": rng.uniform(-1, 1, size=(9, agent.action_dim)).astype(np.float32), "episode": episode}
+    probe = diag.ridge_fit(states["state"], states["ee"], 10.0)
+    direct = np.linalg.norm(diag.ridge_predict(probe, states["state"]) - states["ee"], axis=1)
+    np.testing.assert_allclose(diag.open_loop_probe_error(agent, states, probe, 0), direct, rtol=1e-6)
+    assert len(diag.open_loop_probe_error(agent, states, probe, 1)) == 2 + 1 + 3
+    assert len(diag.open_loop_probe_error(agent, states, probe, 3)) == 1  # episode 2's first frame only
+    assert len(diag.open_loop_probe_error(agent, states, probe, 4)) == 0
+    torch.manual_seed(0)
+    one = diag.open_loop_probe_error(agent, states, probe, 3)
+    # the one start: frame 5, fed frames 6-8's actions, against frame 8's EE
+    rssm = agent.world_model.rssm
+    f = torch.as_tensor(states["state"][5:6])
+    state = diag.RSSMState(f[:, :rssm.deter_dim], f[:, rssm.deter_dim:])
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for k in (6, 7, 8):
+            state, _ = rssm.imagine_step(state, torch.as_tensor(states["action"][k:k + 1]))
+    expected = np.linalg.norm(diag.ridge_predict(probe, state.features().numpy()) - states["ee"][8], axis=1)
+    np.testing.assert_allclose(one, expected, rtol=1e-5)
+
+
 def test_diagnose_stall_reads_a_kept_snapshot_with_its_own_replay(tmp_path):
     """diagnose_stall.py on a snapshots/ckpt_*.pt of a run kept with loop.keep_checkpoint_every_episodes: the
     snapshot's weights and the replay its manifest names (the episodes stored when it was written, read from the
@@ -413,6 +450,9 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert probe is not None, diag.split("## 9.")[1]
     assert int(probe.group(1)) + int(probe.group(2)) == 4 * 20  # 4 expert episodes of 20 frames after the first
     assert f"{4 * 20} rollouts of 4 imagined steps" in diag  # smoke: behavior.imag_horizon = 4
+    # the open-loop check starts from every frame with 4 more in its episode: 16 of each episode's 20
+    assert re.search(r"the same probe 4 imagined steps on, fed the recorded next actions, against the true EE 4 "
+                     rf"frames later: [\d.]+ cm median, [\d.]+ cm mean over {4 * 16} starts", diag), diag.split("## 9.")[1]
     header = ("| EE-goal distance cm | frames | reward head | imagined reward head | bonus | imagined bonus | "
               "uncounted % | lambda-return | probe distance | after 4 steps |")
     rows = [r for r in diag.split("## 9.")[1].split(header)[1].strip().splitlines()[1:] if r.startswith("|")]
