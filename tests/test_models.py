@@ -783,6 +783,128 @@ def test_count_bonus_enters_the_imagined_reward_only_when_enabled_and_survives_a
         dataclasses.replace(cfg.behavior, count_tables=0)
 
 
+_WM_DEFAULTS = config_mod.WorldModelConfig()
+TWOHOT_BINS = torch.linspace(_WM_DEFAULTS.reward_bins_low, _WM_DEFAULTS.reward_bins_high, _WM_DEFAULTS.reward_bins)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-0.5, 1.5, allow_nan=False), min_size=1, max_size=16))
+def test_twohot_encoding_round_trips_through_the_bins(values):
+    """twohot_encode: non-negative weights on at most two neighbouring bins, summing to 1, whose mean over the bins
+    is the value itself (clipped to the bins' range)."""
+    v = torch.tensor(values, dtype=torch.float32)
+    enc = losses.twohot_encode(v, TWOHOT_BINS)
+    assert enc.shape == (len(values), len(TWOHOT_BINS)) and bool((enc >= 0).all())
+    torch.testing.assert_close(enc.sum(-1), torch.ones(len(values)))
+    torch.testing.assert_close(enc @ TWOHOT_BINS, v.clamp(float(TWOHOT_BINS[0]), float(TWOHOT_BINS[-1])), rtol=0,
+                               atol=1e-5)
+    for row in enc:
+        nz = torch.nonzero(row > 1e-7).flatten()
+        assert len(nz) <= 2 and (len(nz) < 2 or int(nz[1] - nz[0]) == 1), row
+
+
+def test_twohot_log_prob_is_the_cross_entropy_of_the_encoding_and_peaks_at_it():
+    reward = torch.tensor([[0.77, 1.0, -0.1]])
+    target = losses.twohot_encode(reward, TWOHOT_BINS)
+    logits = torch.randn(1, 3, len(TWOHOT_BINS))
+    expected = (target * torch.log_softmax(logits, -1)).sum(-1)
+    torch.testing.assert_close(losses.reward_log_prob_twohot(logits, reward, TWOHOT_BINS), expected)
+    # the head whose softmax is the encoding scores higher than any other
+    matched = losses.reward_log_prob_twohot(torch.log(target + 1e-9), reward, TWOHOT_BINS)
+    assert bool((matched > expected).all())
+    torch.testing.assert_close(losses.twohot_mean(torch.log(target + 1e-9), TWOHOT_BINS), reward, rtol=0, atol=1e-6)
+
+
+def _fit_reward_head(dist: str, steps: int) -> tuple[float, float]:
+    """A reward MLP fitted by Adam to 4,096 feature vectors whose rewards sit at 0.77 +- 0.01 except a rare 1% at 1.0
+    (marked by one feature), as eq. (11)'s step at the 7 mm radius is rare in a replay; the mean prediction on the
+    rare and on the common frames."""
+    from simreal.models.nets import mlp
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(4096, 16, generator=g)
+    rare = x[:, 1] > 2.33
+    reward = torch.where(rare, torch.tensor(1.0), 0.77 + 0.01 * torch.tanh(x[:, 0]))
+    torch.manual_seed(0)
+    head = mlp(16, len(TWOHOT_BINS) if dist == "twohot" else 1, 64, 2)
+    if dist == "twohot":
+        torch.nn.init.zeros_(head[-1].weight)
+        torch.nn.init.zeros_(head[-1].bias)
+    opt = torch.optim.Adam(head.parameters(), 1e-3)
+    for _ in range(steps):
+        idx = torch.randint(0, 4096, (256,), generator=g)
+        out = head(x[idx])
+        if dist == "twohot":
+            logp = losses.reward_log_prob_twohot(out, reward[idx], TWOHOT_BINS)
+        else:
+            logp = losses.reward_log_prob(out.squeeze(-1), reward[idx])
+        opt.zero_grad()
+        (-logp.mean()).backward()
+        opt.step()
+    with torch.no_grad():
+        out = head(x)
+        mean = losses.twohot_mean(out, TWOHOT_BINS) if dist == "twohot" else out.squeeze(-1)
+    return float(mean[rare].mean()), float(mean[~rare].mean())
+
+
+def test_twohot_reward_head_learns_a_rare_step_the_gaussian_head_blurs():
+    """The case for world_model.reward_dist='twohot': on the same data and steps the two-hot head puts the rare
+    frames near their reward 1, where the unit-variance Gaussian's (whose miss costs 0.026 nats) still blurs them
+    toward the common 0.77; both are right on the common frames."""
+    rare_mse, common_mse = _fit_reward_head("mse", 1500)
+    rare_twohot, common_twohot = _fit_reward_head("twohot", 1500)
+    assert abs(common_mse - 0.77) < 0.01 and abs(common_twohot - 0.77) < 0.01
+    assert rare_twohot > 0.95 > 0.9 > rare_mse, (rare_twohot, rare_mse)
+
+
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_twohot_reward_head_trains_in_the_world_model_and_survives_a_checkpoint(tmp_path, precision):
+    """world_model.reward_dist='twohot': a K-logit head, uniform at the start (its mean the bins' midpoint), the bins
+    out of the state dict (a default agent's state dict is unchanged), trained by the world-model loss toward the
+    batch's rewards, its mean float32 under bf16, and a checkpoint round trip gives the same imagined rewards."""
+    cfg = get_preset("smoke")
+    cfg.world_model.precision = precision
+    cfg.world_model.lr = 1e-3  # 30 updates at the presets' 1e-4 move a zero-initialised head's CE by ~0.01 nats
+    cfg = config_mod.apply_overrides(cfg, ["world_model.reward_dist=twohot", "world_model.reward_bins=29"])
+    torch.manual_seed(0)
+    agent = make_agent("daydreaming", cfg, action_dim=3)
+    plain = make_agent("daydreaming", get_preset("smoke"), action_dim=3)
+    wm = agent.world_model
+    assert wm.reward_head[-1].out_features == 29 and plain.world_model.reward_head[-1].out_features == 1
+    assert not any("reward_bin" in k for k in list(agent.state_dict()) + list(plain.state_dict()))
+    batch = seq_batch()
+    _, post, metrics = wm.loss(batch)
+    feats = post.features().detach()
+    reward0, _ = wm.heads(feats)
+    torch.testing.assert_close(reward0, torch.full_like(reward0, 0.5))  # the midpoint of [-0.2, 1.2]
+    nll0 = float(metrics["wm/reward_nll"])
+    assert nll0 == pytest.approx(math.log(29), rel=1e-5)  # uniform over 29 bins
+    for _ in range(30):
+        metrics = agent.update_world_model(batch)[1]
+    assert float(metrics["wm/reward_nll"]) < nll0 - 0.1
+    assert float(metrics["wm/reward_mse"]) < float(((0.5 - batch["reward"]) ** 2).mean())
+    post = wm.loss(batch)[1].detach()
+    feats = agent.imagine(post.flatten(), 3)["features"].detach()
+    with torch.no_grad():
+        reward = agent.imagined_targets(feats)[0]
+        with torch.autocast("cpu", torch.bfloat16, enabled=precision == "bfloat16"):
+            reward_autocast = wm.heads(feats[1:])[0]
+    assert reward_autocast.dtype == torch.float32  # the mean over the bins stays float32 under bf16 autocast
+    torch.testing.assert_close(reward_autocast, reward, rtol=0, atol=0.02 if precision == "bfloat16" else 1e-6)
+    assert float(reward.min()) >= -0.2 and float(reward.max()) <= 1.2
+    path = tmp_path / "agent.pt"
+    torch.save(agent.state_dict(), path)
+    clone = make_agent("daydreaming", cfg, action_dim=3)
+    clone.load_state_dict(torch.load(path))
+    with torch.no_grad():
+        torch.testing.assert_close(clone.imagined_targets(feats)[0], reward)
+    with pytest.raises(ValueError, match="reward_dist must be 'mse' or 'twohot'"):
+        config_mod.apply_overrides(cfg, ["world_model.reward_dist=symlog"])
+    with pytest.raises(ValueError, match="reward_bins must be >= 2"):
+        config_mod.apply_overrides(cfg, ["world_model.reward_bins=1"])
+    with pytest.raises(ValueError, match="reward_bins_low must be finite and below reward_bins_high"):
+        config_mod.apply_overrides(cfg, ["world_model.reward_bins_low=1.5"])
+
+
 def test_reward_offset_adds_a_constant_to_every_imagined_reward_and_shifts_the_lambda_returns():
     """behavior.reward_offset = c: the same agent's imagined rewards are the plain ones + c at every step, and the
     lambda-returns rise by c times the discounted sum of the steps to come (checked through eq. (8) itself);

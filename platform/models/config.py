@@ -105,6 +105,19 @@ class WorldModelConfig:
     """DreamerV2 only: weight of the image reconstruction log-likelihood."""
     reward_loss_scale: float = 1.0
     """Weight of the reward log-likelihood J^R in eq. (6) (1 is the paper's ELBO; DreamerV2's ``loss_scales.reward``)."""
+    reward_dist: Literal["mse", "twohot"] = "mse"
+    """The reward head's p(r_t | s_t) of eq. (4). 'mse': a unit-variance Gaussian around one output (DreamerV2 dmc,
+    and the paper). 'twohot' (not in the paper; DreamerV3's reward head): a softmax over ``reward_bins`` values evenly
+    spaced on [reward_bins_low, reward_bins_high], trained by cross-entropy against the reward's two-hot encoding,
+    its mean the imagined reward; the output layer starts at zero. Under the Gaussian a frame inside eq. (11)'s 7 mm
+    radius (reward 1 where its neighbours score ~0.77) costs 0.5 * 0.23^2 = 0.026 nats when missed, so a replay's
+    few such frames hardly move the head; as a class of its own the same miss costs nats."""
+    reward_bins: int = 57
+    """Number of two-hot bins ('twohot' only): 57 on [-0.2, 1.2] puts one every 0.025, eq. (11)'s -0.1 and 1 on bins."""
+    reward_bins_low: float = -0.2
+    """Lowest two-hot bin ('twohot' only); rewards below it are encoded as it. Eq. (11) rewards lie in [-0.1, 1]."""
+    reward_bins_high: float = 1.2
+    """Highest two-hot bin ('twohot' only); rewards above it are encoded as it."""
     lr: float = 1e-4
     """Adam learning rate of the world model."""
     adam_eps: float = 1e-5
@@ -133,6 +146,14 @@ class WorldModelConfig:
             raise ValueError(f"WorldModelConfig.contrast_negatives must be 'batch' or 'sequence', got {self.contrast_negatives=}")
         if self.precision not in ("float32", "bfloat16"):
             raise ValueError(f"WorldModelConfig.precision must be 'float32' or 'bfloat16', got {self.precision=}")
+        if self.reward_dist not in ("mse", "twohot"):
+            raise ValueError(f"WorldModelConfig.reward_dist must be 'mse' or 'twohot', got {self.reward_dist=}")
+        if self.reward_bins < 2:
+            raise ValueError(f"WorldModelConfig.reward_bins must be >= 2, got {self.reward_bins=}")
+        if not (math.isfinite(self.reward_bins_low) and math.isfinite(self.reward_bins_high)
+                and self.reward_bins_low < self.reward_bins_high):
+            raise ValueError("WorldModelConfig.reward_bins_low must be finite and below reward_bins_high, got "
+                             f"{self.reward_bins_low=}, {self.reward_bins_high=}")
 
 
 @dataclass

@@ -91,10 +91,43 @@ def reward_log_prob(reward_mean: torch.Tensor, reward: torch.Tensor) -> torch.Te
     """Eqs. (4)-(5): J^R = log p(r_t | z_t, h_t) with p a unit-variance Gaussian around the head's output.
 
     Choice: a Gaussian (DreamerV2 dmc ``reward_head.dist: mse``), not symlog
-    two-hot; rewards here lie in [-0.1, 1], where MSE is well scaled.
+    two-hot; rewards here lie in [-0.1, 1], where MSE is well scaled. The opt-in
+    ``world_model.reward_dist='twohot'`` uses :func:`reward_log_prob_twohot` instead.
     reward_mean, reward: (B, T). Returns (B, T).
     """
     return gaussian_log_prob(reward_mean, reward)
+
+
+def twohot_encode(value: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+    """The two-hot encoding of ``value`` (...) on the increasing ``bins`` (K,): (..., K) weights summing to 1.
+
+    The two bins around a value share its weight in proportion to its nearness, so ``encoding @ bins`` is the value
+    itself inside [bins[0], bins[-1]]; values outside are clipped to the end bins (DreamerV3, Hafner et al. 2023).
+    """
+    K = bins.shape[0]
+    v = value.clamp(bins[0], bins[-1])
+    upper = torch.searchsorted(bins, v.detach().contiguous(), right=False).clamp(1, K - 1)  # bins[upper-1] <= v <= bins[upper]
+    lo, hi = bins[upper - 1], bins[upper]
+    w_hi = (v - lo) / (hi - lo)
+    out = torch.zeros(*v.shape, K, dtype=v.dtype, device=v.device)
+    out.scatter_(-1, (upper - 1).unsqueeze(-1), (1.0 - w_hi).unsqueeze(-1))
+    out.scatter_add_(-1, upper.unsqueeze(-1), w_hi.unsqueeze(-1))
+    return out
+
+
+def twohot_mean(logits: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+    """The mean of the categorical reward head, softmax(logits) @ bins: (..., K) -> (...)."""
+    return (logits.float().softmax(-1) * bins).sum(-1)  # elementwise: a bf16 autocast leaves it float32
+
+
+def reward_log_prob_twohot(logits: torch.Tensor, reward: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+    """Eqs. (4)-(5) with a categorical p(r_t | z_t, h_t) over ``bins``: J^R = sum_k twohot(r_t)_k log softmax_k.
+
+    The ``reward_dist='twohot'`` choice (WorldModelConfig; DreamerV3's reward head), in place of the Gaussian of
+    :func:`reward_log_prob`. logits (B, T, K), reward (B, T), bins (K,). Returns (B, T).
+    """
+    target = twohot_encode(reward.float(), bins)
+    return (target * logits.float().log_softmax(-1)).sum(-1)
 
 
 def elbo_loss(kl_term: torch.Tensor, representation_loss: torch.Tensor, reward_logp: torch.Tensor,

@@ -39,7 +39,15 @@ class WorldModel(nn.Module):
         self.rssm = RSSM(action_dim, self.encoder.out_dim, cfg.deter_dim, cfg.hidden_dim, cfg.stoch_groups,
                          cfg.stoch_classes, cfg.unimix)
         feat = self.rssm.feature_dim
-        self.reward_head = mlp(feat, 1, cfg.mlp_units, cfg.mlp_layers)  # eq. (4)
+        twohot = cfg.reward_dist == "twohot"
+        self.reward_head = mlp(feat, cfg.reward_bins if twohot else 1, cfg.mlp_units, cfg.mlp_layers)  # eq. (4)
+        # The two-hot bins are rebuilt from the config, not stored: checkpoints keep the state dict they had.
+        self.register_buffer("reward_bin_values", torch.linspace(cfg.reward_bins_low, cfg.reward_bins_high,
+                                                                 cfg.reward_bins) if twohot else torch.zeros(0),
+                             persistent=False)
+        if twohot:  # a uniform softmax at the start, as DreamerV3 zero-initialises its reward head's output
+            nn.init.zeros_(self.reward_head[-1].weight)
+            nn.init.zeros_(self.reward_head[-1].bias)
         self.continue_head = mlp(feat, 1, cfg.mlp_units, cfg.mlp_layers) if cfg.predict_continue else None
         if representation == "contrastive":
             # FCN1^1 on the online embedding, FCN for the model state, bilinear W for each term of eq. (3).
@@ -93,9 +101,16 @@ class WorldModel(nn.Module):
 
     def heads(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Reward mean (eq. (4)) and continue logit for features (..., F) -> (...), (...)."""
-        reward = self.reward_head(features).squeeze(-1)
-        cont = self.continue_head(features).squeeze(-1) if self.continue_head is not None else None
-        return reward, cont
+        return self._reward_mean(self.reward_head(features)), self._continue_logit(features)
+
+    def _reward_mean(self, head_out: torch.Tensor) -> torch.Tensor:
+        """The reward head's output (..., 1) or its two-hot logits (..., K) -> the reward mean (...)."""
+        if self.cfg.reward_dist == "twohot":
+            return losses.twohot_mean(head_out, self.reward_bin_values)
+        return head_out.squeeze(-1)
+
+    def _continue_logit(self, features: torch.Tensor) -> torch.Tensor | None:
+        return self.continue_head(features).squeeze(-1) if self.continue_head is not None else None
 
     def views(self, images_u8: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The float encoder inputs of a batch's images (B, T, H, W, 3) uint8: ``(online view, momentum view)``.
@@ -140,8 +155,12 @@ class WorldModel(nn.Module):
         post, post_logits, prior_logits = self.rssm.observe(embed, batch["action"], batch["is_first"])
         features = post.features()  # (B, T, F)
         kl_term, kl_value = losses.kl_loss(post_logits, prior_logits, self.cfg.kl_balance, self.cfg.kl_free_nats)
-        reward_mean, cont_logit = self.heads(features)
-        reward_logp = losses.reward_log_prob(reward_mean, batch["reward"])
+        reward_out = self.reward_head(features)  # (B, T, 1) or (B, T, K)
+        reward_mean, cont_logit = self._reward_mean(reward_out), self._continue_logit(features)
+        if self.cfg.reward_dist == "twohot":
+            reward_logp = losses.reward_log_prob_twohot(reward_out, batch["reward"], self.reward_bin_values)
+        else:
+            reward_logp = losses.reward_log_prob(reward_mean, batch["reward"])
         cont_logp = None
         if cont_logit is not None:
             cont_target = (~batch["is_terminal"]).to(cont_logit.dtype)
