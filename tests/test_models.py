@@ -22,8 +22,8 @@ from simreal.models import config as config_mod
 from simreal.models import losses
 from simreal.models.agents import make_agent
 from simreal.models.config import get_preset
-from simreal.models.nets import (ConvEncoder, crop_padded, elu, pad_replicate, random_crop, random_crop_offsets,
-                                 small_output_conv2d)
+from simreal.models.nets import (ConvEncoder, crop_padded, elu, mlp, pad_replicate, random_crop,
+                                 random_crop_offsets, small_output_conv2d)
 from simreal.models.replay import Replay, validate_episode
 from simreal.models.rssm import RSSM, sample_straight_through
 
@@ -819,7 +819,6 @@ def _fit_reward_head(dist: str, steps: int) -> tuple[float, float]:
     """A reward MLP fitted by Adam to 4,096 feature vectors whose rewards sit at 0.77 +- 0.01 except a rare 1% at 1.0
     (marked by one feature), as eq. (11)'s step at the 7 mm radius is rare in a replay; the mean prediction on the
     rare and on the common frames."""
-    from simreal.models.nets import mlp
     g = torch.Generator().manual_seed(0)
     x = torch.randn(4096, 16, generator=g)
     rare = x[:, 1] > 2.33

@@ -106,7 +106,7 @@ def twohot_encode(value: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
     """
     K = bins.shape[0]
     v = value.clamp(bins[0], bins[-1])
-    upper = torch.searchsorted(bins, v.detach().contiguous(), right=False).clamp(1, K - 1)  # bins[upper-1] <= v <= bins[upper]
+    upper = torch.searchsorted(bins, v.contiguous(), right=False).clamp(1, K - 1)  # bins[upper-1] <= v <= bins[upper]
     lo, hi = bins[upper - 1], bins[upper]
     w_hi = (v - lo) / (hi - lo)
     out = torch.zeros(*v.shape, K, dtype=v.dtype, device=v.device)
