@@ -2,7 +2,7 @@
 whether its dynamics use the action, and how hard imagination pushes its exploration noise down.
 
     python3 scripts/diagnose_stall.py RUN_DIR DATASET [DATASET ...] [--noise-sigmas 0 0.3 0.6] [--reward-ensemble]
-        [--ensemble-priors 0 1 3]
+        [--ensemble-priors 0 1 3] [--goal-marks 1200 1500 2000]
 
 RUN_DIR is a ``simreal train`` run directory (its latest checkpoint and the replay saved with it) or a checkpoint
 file in it, e.g. a snapshot kept by ``loop.keep_checkpoint_every_episodes`` (the run at that point); the datasets
@@ -15,7 +15,9 @@ and expert episodes, so that they cover the whole motion area and the goal. Sect
    reward-prioritised replay (``loop.replay_reward_priority``) draws its rows around, those at or above the run's
    ``loop.replay_priority_quantile`` of the stored rewards (``Replay.high_reward_frames``, the sampler's own
    pool): how many, their distance range and how many lie inside the radius. A pool with none inside it cannot
-   show the heads the goal, whatever the priority.
+   show the heads the goal, whatever the priority. Last, those frames by the update count at which their
+   episode was collected (``--goal-marks U [U ...]``, default every 500; matched to the run's ``metrics.jsonl``
+   episode rows up to the checkpoint): when did the replay first hold the goal?
 2. **Reward head and critic by distance band**, on the datasets' posterior states: the true reward, the reward
    head's prediction (eq. (4)) and the critic's value (eq. (7a)). A head that learned the reward where the agent
    never went has the true slope toward the goal; a stalled one is flat there.
@@ -58,6 +60,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import math
 import pathlib
 import sys
@@ -114,6 +117,66 @@ def priority_pool(replay: Replay, quantile: float, priority: float) -> None:
     span = f"EE-goal distance {1000 * d.min():.0f}-{1000 * d.max():.0f} mm" if len(d) else "EE-goal distance n/a"
     print(f"reward-prioritised pool ({quantile:g}-quantile; this run's priority {priority:g}): {len(pool)} frames "
           f"with reward >= {pool.min():.3f}, {span}; inside the radius: {int(np.sum(pool >= 1.0))} frames")
+
+
+def collected_episode_rows(run_dir: pathlib.Path, metrics_bytes: int | None) -> list[dict]:
+    """The run's ``metrics.jsonl`` rows of the episodes it collected (prefill and training, one row per episode, in
+    order), as far as the checkpoint read: its first ``metrics_bytes`` bytes (what a resume from it keeps), or the
+    whole file for a checkpoint written before that field."""
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        raise SystemExit(f"{path}: expected the run's metrics.jsonl (section 1 reads its episode rows)")
+    data = path.read_bytes()
+    if metrics_bytes is not None:
+        data = data[:metrics_bytes]
+    rows = [json.loads(line) for line in data.decode().splitlines() if line.strip()]
+    return [r for r in rows if "episode/return" in r]
+
+
+def goal_frames_by_updates(replay: Replay, rows: list[dict], next_id: int,
+                           marks: list[int] | None = None) -> dict:
+    """Replay frames inside the success radius (reward 1) by the update count at which their episode was collected.
+
+    The run's collected episodes took the replay ids ``next_id - len(rows)`` ... ``next_id - 1`` in the order of
+    their rows (dataset episodes ingested before them hold the lower ids); every stored one is checked against its
+    row (steps and return), so rows of another run or another checkpoint raise. Episodes already evicted from the
+    replay are not counted (their files are gone): ``evicted`` says how many. ``marks`` (update counts; default
+    every 500 to the last row's) give the frames of the episodes collected at or before each."""
+    first_id = next_id - len(rows)
+    if first_id < 0:
+        raise ValueError(f"metrics.jsonl has {len(rows)} episode rows but the replay has given out only {next_id} ids: "
+                         "expected the run's own metrics")
+    last = max((int(r["updates"]) for r in rows), default=0)
+    marks = sorted(set(range(500, last + 1, 500)) | {last}) if marks is None else sorted(set(marks))
+    found = []  # (updates, frames inside the radius, out of area) per stored collected episode
+    for eid, ep in zip(replay.episode_ids, replay.iter_episodes()):
+        if eid < first_id:
+            continue  # a dataset episode, ingested before the run collected any
+        if eid >= next_id:
+            raise ValueError(f"replay episode id {eid} is past the manifest's next id {next_id}")
+        row, reward = rows[eid - first_id], ep[C.KEY_REWARD][1:]
+        ret = float(reward.sum(dtype=np.float64))
+        if len(reward) != int(row["episode/length"]) or not math.isclose(ret, row["episode/return"], rel_tol=1e-5,
+                                                                         abs_tol=1e-3):
+            raise ValueError(f"replay episode {eid} ({len(reward)} steps, return {ret:.3f}) does not match its "
+                             f"metrics.jsonl row ({row['episode/length']:.0f} steps, return "
+                             f"{row['episode/return']:.3f}): expected the run's own metrics")
+        found.append((int(row["updates"]), int(np.sum(reward >= 1.0)), bool(row.get("episode/out_of_area", 0.0))))
+    hits = [(u, out) for u, n, out in found if n]
+    return {"marks": {m: sum(n for u, n, _ in found if u <= m) for m in marks},
+            "first": hits[0][0] if hits else None,
+            "first_in_area": next((u for u, out in hits if not out), None),
+            "frames": sum(n for _, n, _ in found), "episodes": len(hits), "stored": len(found),
+            "evicted": len(rows) - len(found)}
+
+
+def print_goal_frames_by_updates(g: dict) -> None:
+    marks = ", ".join(f"<= {m}: {n}" for m, n in g["marks"].items())
+    first = lambda u: "none" if u is None else f"{u} updates"  # noqa: E731
+    print(f"frames inside the {1000 * REWARD_THRESHOLD_M:.0f} mm radius by the updates at which their episode was "
+          f"collected: {marks}; first episode with one: {first(g['first'])} (in area: {first(g['first_in_area'])}); "
+          f"{g['frames']} frames in {g['episodes']} of {g['stored']} collected episodes stored"
+          + (f" ({g['evicted']} evicted, not counted)" if g["evicted"] else ""))
 
 
 @torch.no_grad()
@@ -535,11 +598,16 @@ def main() -> None:
     ap.add_argument("--imagined", action="store_true",
                     help="section 9: reward head, count bonus and probed EE-goal distance along imagined rollouts "
                          "from the datasets' states (the run's count table, or a fresh one as in section 8)")
+    ap.add_argument("--goal-marks", type=int, nargs="+", default=None, metavar="U",
+                    help="section 1: update counts at which to total the replay's frames inside the radius "
+                         "(default every 500 to the checkpoint's)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     bad_betas = [b for b in args.ensemble_priors if not (math.isfinite(b) and b >= 0)]
     if bad_betas:
         ap.error(f"--ensemble-priors: expected finite prior weights >= 0, got {bad_betas[0]:g}")
+    if args.goal_marks is not None and min(args.goal_marks) < 0:
+        ap.error(f"--goal-marks: expected update counts >= 0, got {min(args.goal_marks)}")
     if args.threads < 1:
         ap.error(f"--threads: expected at least 1, got {args.threads}")
     if args.ensemble_steps < 1:
@@ -564,6 +632,9 @@ def main() -> None:
     replay_coverage(replay)
     priority_pool(replay, cfg["loop"].get("replay_priority_quantile", LoopConfig.replay_priority_quantile),
                   cfg["loop"].get("replay_reward_priority", LoopConfig.replay_reward_priority))
+    print_goal_frames_by_updates(goal_frames_by_updates(
+        replay, collected_episode_rows(run_dir, ckpt.get("metrics_bytes")), int(ckpt["replay"]["next_id"]),
+        args.goal_marks))
     print("\n## 2. reward head and critic by EE-goal distance (posterior states of the datasets)")
     states = dataset_states(agent, args.datasets)
     value_by_distance(states)

@@ -365,6 +365,60 @@ def test_open_loop_probe_error_starts_only_where_the_episode_goes_on(smoke_run):
     np.testing.assert_allclose(one, expected, rtol=1e-5)
 
 
+def test_goal_frames_by_updates_match_each_episode_to_its_metrics_row(smoke_run):
+    """scripts/diagnose_stall.py's section 1 goal frames by updates on a real smoke run's replay and metrics.jsonl:
+    with a few frames of one training episode set inside the radius (its row's return set to match), they count at
+    every mark from the updates at which that row was collected and at none before; a row too few, a return that
+    no longer matches or an evicted episode are caught; and the rows stop at the checkpoint's metrics_bytes."""
+    import numpy as np
+
+    from simreal import constants as C
+    from simreal.models.checkpoint import REPLAY_DIR, load_checkpoint
+    from simreal.models.replay import Replay
+
+    diag = load_script("diagnose_stall")
+    ckpt = load_checkpoint(smoke_run)
+    replay = Replay.load(smoke_run / REPLAY_DIR, ckpt["replay"], None)
+    rows = diag.collected_episode_rows(smoke_run, ckpt.get("metrics_bytes"))
+    next_id = int(ckpt["replay"]["next_id"])
+    assert len(rows) == next_id == replay.num_episodes  # the smoke run ingests no dataset and evicts nothing
+    plain = diag.goal_frames_by_updates(replay, rows, next_id)
+    inside = sum(int(np.sum(ep[C.KEY_REWARD][1:] >= 1.0)) for ep in replay.iter_episodes())
+    assert plain["frames"] == inside and plain["stored"] == len(rows) and plain["evicted"] == 0
+    assert max(plain["marks"]) == max(int(r["updates"]) for r in rows)
+    # three frames of the last training episode with updates before it set inside the radius
+    k = max(i for i, r in enumerate(rows) if r["episode/prefill"] == 0.0 and r["updates"] > 0)
+    at = int(rows[k]["updates"])
+    episodes = [dict(ep) for ep in replay.iter_episodes()]
+    reward = episodes[k][C.KEY_REWARD].copy()
+    reward[1:4] = 1.0
+    episodes[k][C.KEY_REWARD] = reward
+    rows = [dict(r) for r in rows]
+    rows[k]["episode/return"] = float(reward[1:].sum(dtype=np.float64))
+    rows[k]["episode/out_of_area"] = 0.0
+    marked = Replay(replay.capacity_steps)
+    for eid, ep in zip(replay.episode_ids, episodes):
+        marked.add_episode(ep, episode_id=eid)
+    g = diag.goal_frames_by_updates(marked, rows, next_id, marks=[0, at - 1, at, at + 10_000])
+    assert g["marks"] == {0: inside, at - 1: inside, at: inside + 3, at + 10_000: inside + 3}
+    assert g["frames"] == inside + 3 and g["first"] <= at and g["first_in_area"] <= at
+    assert inside or g["first"] == g["first_in_area"] == at
+    with pytest.raises(ValueError, match=r"replay episode \d+ .* does not match its metrics.jsonl row"):
+        diag.goal_frames_by_updates(marked, rows[1:] + rows[:1], next_id)  # rows shifted by one episode
+    with pytest.raises(ValueError, match="does not match its metrics.jsonl row"):
+        diag.goal_frames_by_updates(replay, rows, next_id)  # row k's return is no longer episode k's
+    with pytest.raises(ValueError, match="episode rows but the replay has given out only"):
+        diag.goal_frames_by_updates(marked, rows + rows[:1], next_id - 1)
+    evicted = Replay(replay.capacity_steps)
+    for eid, ep in list(zip(replay.episode_ids, episodes))[1:]:
+        evicted.add_episode(ep, episode_id=eid)
+    e = diag.goal_frames_by_updates(evicted, rows, next_id)
+    assert e["evicted"] == 1 and e["stored"] == len(rows) - 1 and e["frames"] == inside + 3
+    # the rows a checkpoint read: the file cut at its metrics_bytes, not what was logged after it
+    assert len(diag.collected_episode_rows(smoke_run, 0)) == 0
+    assert len(diag.collected_episode_rows(smoke_run, None)) >= len(rows)
+
+
 def test_diagnose_stall_reads_a_kept_snapshot_with_its_own_replay(tmp_path):
     """diagnose_stall.py on a snapshots/ckpt_*.pt of a run kept with loop.keep_checkpoint_every_episodes: the
     snapshot's weights and the replay its manifest names (the episodes stored when it was written, read from the
@@ -473,6 +527,12 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
     assert int(pool.group(1)) == int(in_pool.sum()) < len(rewards)
     assert float(pool.group(2)) == pytest.approx(rewards[in_pool].min(), abs=5e-4)
     assert int(pool.group(5)) == int(np.sum(rewards >= 1.0))
+    goal = re.search(r"^frames inside the 7 mm radius by the updates at which their episode was collected: (.*); first "
+                     r"episode with one: .*; (\d+) frames in \d+ of (\d+) collected episodes stored$", diag, re.M)
+    assert goal is not None, diag.split("## 2.")[0]
+    assert int(goal.group(2)) == int(np.sum(np.concatenate([np.load(p)[C.KEY_REWARD][1:] for p in sorted(
+        (run_dir / REPLAY_DIR).glob("ep_*.npz"))]) >= 1.0))
+    assert int(goal.group(3)) == len(list((run_dir / REPLAY_DIR).glob("ep_*.npz")))
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # both only read the run
     for argv, message in ((["--ensemble-priors"], "--ensemble-priors: expected at least one argument"),
                           (["--ensemble-priors", "1", "-1"], "--ensemble-priors: expected finite prior weights >= 0, got -1"),
@@ -482,7 +542,8 @@ def test_probe_ee_and_diagnose_stall_run_on_a_smoke_run(tmp_path, smoke_run):
                           (["--count-table", "--count-draws", "-1"], "--count-draws: expected at least 0, got -1"),
                           (["--count-draws", "2"], "--count-draws: needs --count-table"),
                           (["--count-table", "--count-tables", "-1"], "--count-tables: expected at least 1, got -1"),
-                          (["--count-tables", "2"], "--count-tables: needs --count-table")):
+                          (["--count-tables", "2"], "--count-tables: needs --count-table"),
+                          (["--goal-marks", "500", "-1"], "--goal-marks: expected update counts >= 0, got -1")):
         bad = subprocess.run([sys.executable, str(SCRIPTS / "diagnose_stall.py"), str(run_dir), str(expert), *argv],
                              capture_output=True, text=True)
         assert bad.returncode == 2 and message in bad.stderr and bad.stdout == "", (argv, bad.stderr)
