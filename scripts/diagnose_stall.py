@@ -79,6 +79,7 @@ from simreal import constants as C  # noqa: E402
 from simreal.data import EpisodeDataset  # noqa: E402
 from simreal.models.evaluate import load_agent  # noqa: E402
 from simreal.models.explore import Disagreement, LatentCounts, ensemble_targets  # noqa: E402
+from simreal.models.logger import METRICS_FILE  # noqa: E402
 from simreal.models.replay import Replay  # noqa: E402
 from simreal.models.rssm import RSSMState  # noqa: E402
 from simreal.models.checkpoint import REPLAY_DIR, run_dir_of  # noqa: E402
@@ -123,9 +124,9 @@ def collected_episode_rows(run_dir: pathlib.Path, metrics_bytes: int | None) -> 
     """The run's ``metrics.jsonl`` rows of the episodes it collected (prefill and training, one row per episode, in
     order), as far as the checkpoint read: its first ``metrics_bytes`` bytes (what a resume from it keeps), or the
     whole file for a checkpoint written before that field."""
-    path = run_dir / "metrics.jsonl"
+    path = run_dir / METRICS_FILE
     if not path.is_file():
-        raise SystemExit(f"{path}: expected the run's metrics.jsonl (section 1 reads its episode rows)")
+        raise SystemExit(f"{path}: expected the run's {METRICS_FILE} (section 1 reads its episode rows)")
     data = path.read_bytes()
     if metrics_bytes is not None:
         data = data[:metrics_bytes]
