@@ -3,6 +3,7 @@
     python3 scripts/plot_learning_curve.py RUN [RUN ...] OUT.png [--random-return R]
     python3 scripts/plot_learning_curve.py RUN [RUN ...] --table [--from-updates 2500] [--after-min 30]
     (either form: [--until-min 60] reads only each run's first 60 minutes of training)
+    python3 scripts/plot_learning_curve.py RUN_A RUN_B --compare
 
 Each RUN is a run dir (its metrics.jsonl, written by ``simreal train``) or a metrics file itself, e.g. the
 ``studies/learning/*.metrics.jsonl`` kept from runs whose dirs are gone. Draws eval/return
@@ -17,6 +18,13 @@ evaluations' count, the best and the first at or above ``--target`` (with its mi
 reach it, how many of the evaluations from that first one on (it included) do, the median after ``--after-min``
 minutes, and the median over a window of updates common to all the runs (from ``--from-updates`` to the fewest
 updates any run reached), which compares runs on machines of different speed.
+
+``--compare`` checks whether one run repeats another (the same command rerun, e.g. on another machine or for a
+few minutes as a replica check): it reads both runs' metrics row by row in the order they were written, every
+value but the timings (the ``time*`` keys), and prints one line: how many rows the two have in common, whether
+their prefill episodes' returns are equal, and either that all common rows are equal (to how many updates and
+evaluations) or the first row that differs, its updates and the keys that differ. Like ``cmp``, it exits 0 when
+the common rows are all equal and 1 when they differ.
 """
 
 from __future__ import annotations
@@ -54,16 +62,27 @@ def metrics_file(run: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def read_rows(run: pathlib.Path) -> list[dict]:
+    """RUN's metrics rows in the order written; a clear error naming the file and line of one that is not JSON."""
+    metrics = metrics_file(run)
+    rows = []
+    for number, line in enumerate(metrics.read_text().splitlines(), start=1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as error:
+                raise SystemExit(f"{metrics}:{number}: expected one JSON object per line ({error.msg})") from None
+    return rows
+
+
 def read_run(run: pathlib.Path, pause_s: float,
              until_min: float | None = None) -> tuple[list[dict], list[dict], int]:
     """RUN's evaluation rows and training-episode rows (prefill left out), each with its ``minutes`` of training,
     and the most updates any of its metrics records; with ``until_min``, only the rows of its first ``until_min``
     minutes of training (a run resumed for a second hour read as it stood after the first)."""
-    metrics = metrics_file(run)
-    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if "time_s" in r]
+    rows = [r for r in read_rows(run) if "time_s" in r]
     if not rows:
-        raise SystemExit(f"{metrics}: no metrics yet")
+        raise SystemExit(f"{metrics_file(run)}: no metrics yet")
     for r, minutes in zip(rows, training_minutes([r["time_s"] for r in rows], pause_s)):
         r["minutes"] = minutes
     if until_min is not None:
@@ -87,6 +106,56 @@ def summary(evals: list[dict], target: float, after_min: float, updates_window: 
             "since_first": len(since_first), "at_target_since_first": sum(x >= target for x in since_first),
             "median_after": statistics.median(late) if late else None,
             "median_window": statistics.median(window) if window else None, "window_evals": len(window)}
+
+
+def _same(x, y) -> bool:
+    """Equal, digit for digit; two NaNs (a loss that was NaN in both runs) count as equal."""
+    return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+
+
+def _untimed(row: dict) -> dict:
+    return {k: v for k, v in row.items() if not k.startswith("time")}
+
+
+def compare_runs(rows_a: list[dict], rows_b: list[dict]) -> dict:
+    """Run A's metrics rows against run B's, in the order written, every value but the timings (keys ``time*``):
+    the rows in common, how many lead equal, the first that differs (its index, A's updates there and the keys
+    whose values differ or that one row lacks) and whether the prefill episodes' returns are equal."""
+    common = min(len(rows_a), len(rows_b))
+    first = None
+    for i in range(common):
+        a, b = _untimed(rows_a[i]), _untimed(rows_b[i])
+        keys = sorted(k for k in a.keys() | b.keys() if k not in a or k not in b or not _same(a[k], b[k]))
+        if keys:
+            first = {"row": i, "updates": rows_a[i].get("updates"), "keys": keys}
+            break
+    equal = common if first is None else first["row"]
+    prefill = [[r["episode/return"] for r in rows if r.get("episode/prefill")] for rows in (rows_a, rows_b)]
+    return {"rows": (len(rows_a), len(rows_b)), "common": common, "equal": equal, "first_differing": first,
+            "equal_updates": rows_a[equal - 1].get("updates") if equal else None,
+            "equal_evals": sum("eval/return" in r for r in rows_a[:equal]),
+            "prefill": tuple(len(p) for p in prefill),
+            "prefill_equal": len(prefill[0]) == len(prefill[1]) and all(map(_same, *prefill))}
+
+
+def print_compare(runs: list[pathlib.Path], labels: list[str]) -> bool:
+    """Print compare_runs's line for two runs; True when all their common rows are equal."""
+    c = compare_runs(read_rows(runs[0]), read_rows(runs[1]))
+    n_a, n_b = c["prefill"]
+    prefill = (f"prefill returns {'equal' if c['prefill_equal'] else 'differ'} ({n_a} and {n_b} episodes)"
+               if n_a or n_b else "no prefill episodes")
+    head = (f"{labels[0]} against {labels[1]}, timings apart: {c['common']:,} rows in common "
+            f"({c['rows'][0]:,} and {c['rows'][1]:,} in all); {prefill}; ")
+    reached = ("" if c["equal_updates"] is None else f", to {c['equal_updates']:,} updates"
+               + (f" and {c['equal_evals']} evaluations" if c["equal_evals"] else ""))
+    first = c["first_differing"]
+    if first is None:
+        print(head + f"all {c['common']:,} equal{reached}")
+        return True
+    keys = ", ".join(first["keys"][:4]) + (f" and {len(first['keys']) - 4} more" if len(first["keys"]) > 4 else "")
+    updates = "updates not logged" if first["updates"] is None else f"{first['updates']:,} updates"
+    print(head + f"{c['equal']:,} equal{reached}, then row {first['row'] + 1:,} ({updates}) differs in {keys}")
+    return False
 
 
 def _at(row: dict | None) -> str:
@@ -155,7 +224,8 @@ def draw(run_dirs: list[pathlib.Path], labels: list[str], args: argparse.Namespa
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", type=pathlib.Path, nargs="+",
-                        help="RUN [RUN ...] OUT.png, or RUN [RUN ...] with --table (RUN: run dir or metrics file)")
+                        help="RUN [RUN ...] OUT.png, RUN [RUN ...] with --table, or RUN_A RUN_B with --compare "
+                             "(RUN: run dir or metrics file)")
     parser.add_argument("--random-return", type=float, default=None, help="draw the random policy's return")
     parser.add_argument("--target", type=float, default=150.0, help="draw the target return (paper Table I level)")
     parser.add_argument("--labels", nargs="*", default=None, help="one label per run (default: the run dirs)")
@@ -164,11 +234,17 @@ def main() -> None:
     parser.add_argument("--until-min", type=float, default=None,
                         help="only each run's first UNTIL_MIN minutes of training (compare runs of different length)")
     parser.add_argument("--table", action="store_true", help="print the runs' summary table instead of plotting")
+    parser.add_argument("--compare", action="store_true",
+                        help="RUN_A RUN_B: does A repeat B row by row, timings apart (exit 1 where a row differs)")
     parser.add_argument("--after-min", type=float, default=30.0, help="--table: median of the evaluations after this")
     parser.add_argument("--from-updates", type=int, default=2500,
                         help="--table: the common update window starts here and ends at the fewest updates of any run")
     args = parser.parse_args()
-    if args.table:
+    if args.compare and args.table:
+        raise SystemExit("--compare and --table: expected one of them")
+    if args.compare and len(args.paths) != 2:
+        raise SystemExit(f"--compare: expected two runs, RUN_A RUN_B, got {len(args.paths)} paths")
+    if args.table or args.compare:
         run_dirs, out = args.paths, None
     elif len(args.paths) < 2:
         raise SystemExit("expected RUN [RUN ...] OUT.png (or RUN [RUN ...] --table)")
@@ -179,6 +255,8 @@ def main() -> None:
     labels = args.labels or [str(d) for d in run_dirs]
     if len(labels) != len(run_dirs):
         raise SystemExit(f"--labels: expected {len(run_dirs)} labels, got {len(labels)}")
+    if args.compare:
+        raise SystemExit(0 if print_compare(run_dirs, labels) else 1)
     if out is None:
         print_table(run_dirs, labels, args)
         return

@@ -57,6 +57,78 @@ def _write_metrics(path: pathlib.Path, evals: list[tuple[float, float, int]], la
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
+def _replica_rows(n_updates: int, start_s: float) -> list[dict]:
+    """Rows as simreal train writes them: three prefill episodes, then a loss row with its timings every 25
+    updates (a NaN loss among them) and an evaluation every 100, from the clock ``start_s``."""
+    rows = [{"step": 50 * (i + 1), "updates": 0, "time_s": start_s + i, "episode/return": 20.0 + 1.5 * i,
+             "episode/prefill": 1.0} for i in range(3)]
+    for u in range(25, n_updates + 1, 25):
+        rows.append({"step": 150 + 4 * u, "updates": u, "time_s": start_s + 10 + u, "time/updates_s": 0.5 + u / 1e4,
+                     "wm/loss": 1.0 / u, "actor/loss": float("nan") if u == 50 else -0.01 * u})
+        if u % 100 == 0:
+            rows.append({"step": 150 + 4 * u, "updates": u, "time_s": start_s + 11 + u, "eval/return": 100.0 + u / 10})
+    return rows
+
+
+def test_learning_curve_compare_finds_a_replica_and_the_first_row_that_differs(tmp_path, capsys, monkeypatch):
+    """--compare: a rerun whose rows differ from the original's only in their timings (and stops sooner) repeats
+    it to its last row (exit 0); a value off in its sixth digit, or a key one row lacks, is the first row that
+    differs (exit 1), counted from the rows before it; a changed prefill return is named; bad input is one line."""
+    plot = load_script("plot_learning_curve")
+    original = _replica_rows(400, start_s=1_000.0)
+    rerun = _replica_rows(200, start_s=9_000.0)  # another machine's clock and speed, stopped at 200 updates
+    for row in rerun:
+        if "time/updates_s" in row:
+            row["time/updates_s"] *= 1.7
+    a, b = tmp_path / "rerun.metrics.jsonl", tmp_path / "original"
+    b.mkdir()
+    a.write_text("".join(json.dumps(r) + "\n" for r in rerun))
+    (b / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in original))
+    c = plot.compare_runs(plot.read_rows(a), plot.read_rows(b))
+    assert c["rows"] == (len(rerun), len(original)) and c["common"] == len(rerun) == 13  # 3 + 8 losses + 2 evals
+    assert c["first_differing"] is None and c["equal"] == 13 and c["prefill_equal"] and c["prefill"] == (3, 3)
+    assert (c["equal_updates"], c["equal_evals"]) == (200, 2)
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(a), str(b), "--compare", "--labels", "A", "B"])
+    with pytest.raises(SystemExit) as done:
+        plot.main()
+    assert done.value.code == 0
+    assert capsys.readouterr().out == ("A against B, timings apart: 13 rows in common (13 and 23 in all); prefill "
+                                       "returns equal (3 and 3 episodes); all 13 equal, to 200 updates and 2 "
+                                       "evaluations\n")
+
+    rerun[6]["wm/loss"] *= 1 + 1e-6  # the loss row at 100 updates (after 3 prefill rows and those at 25, 50, 75)
+    del rerun[9]["actor/loss"]  # a later row that also differs: only the first is reported
+    a.write_text("".join(json.dumps(r) + "\n" for r in rerun))
+    c = plot.compare_runs(plot.read_rows(a), plot.read_rows(b))
+    assert c["first_differing"] == {"row": 6, "updates": 100, "keys": ["wm/loss"]} and c["equal"] == 6
+    assert (c["equal_updates"], c["equal_evals"]) == (75, 0)
+    with pytest.raises(SystemExit) as done:
+        plot.main()
+    assert done.value.code == 1
+    assert capsys.readouterr().out.endswith("6 equal, to 75 updates, then row 7 (100 updates) "
+                                            "differs in wm/loss\n")
+    rerun[1]["episode/return"] += 0.5
+    rerun[4]["critic/loss"] = 0.0  # a key row 5 has and the original's row 5 lacks
+    a.write_text("".join(json.dumps(r) + "\n" for r in rerun))
+    c = plot.compare_runs(plot.read_rows(a), plot.read_rows(b))
+    assert not c["prefill_equal"] and c["first_differing"]["row"] == 1
+    assert plot.compare_runs(plot.read_rows(a)[3:], plot.read_rows(b)[3:])["first_differing"] == {
+        "row": 1, "updates": 50, "keys": ["critic/loss"]}
+    with pytest.raises(SystemExit):
+        plot.main()
+    assert "prefill returns differ (3 and 3 episodes)" in capsys.readouterr().out
+
+    a.write_text(a.read_text() + '{"step": 1, "upd\n')  # a torn line
+    with pytest.raises(SystemExit, match=r"rerun.metrics.jsonl:14: expected one JSON object per line"):
+        plot.main()
+    for argv, message in (([str(a), "--compare"], "--compare: expected two runs, RUN_A RUN_B, got 1 paths"),
+                          ([str(a), str(b), str(b), "--compare"], "got 3 paths"),
+                          ([str(a), str(b), "--compare", "--table"], "--compare and --table: expected one of them")):
+        monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", *argv])
+        with pytest.raises(SystemExit, match=message):
+            plot.main()
+
+
 def test_learning_curve_legend_stays_inside_the_figure_for_long_labels(tmp_path):
     """The legend below the panels keeps 3 columns for short labels and takes fewer when long labels (the study's
     56-run figure) would run off the figure's edges; drawn for real (Agg), its extent is checked against the
