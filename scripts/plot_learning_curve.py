@@ -140,7 +140,11 @@ def compare_runs(rows_a: list[dict], rows_b: list[dict]) -> dict:
 
 def print_compare(runs: list[pathlib.Path], labels: list[str]) -> bool:
     """Print compare_runs's line for two runs; True when all their common rows are equal."""
-    c = compare_runs(read_rows(runs[0]), read_rows(runs[1]))
+    rows = [read_rows(run) for run in runs]
+    for run, run_rows in zip(runs, rows):
+        if not run_rows:
+            raise SystemExit(f"{metrics_file(run)}: no metrics rows to compare")
+    c = compare_runs(*rows)
     n_a, n_b = c["prefill"]
     prefill = (f"prefill returns {'equal' if c['prefill_equal'] else 'differ'} ({n_a} and {n_b} episodes)"
                if n_a or n_b else "no prefill episodes")

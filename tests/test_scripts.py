@@ -118,6 +118,12 @@ def test_learning_curve_compare_finds_a_replica_and_the_first_row_that_differs(t
         plot.main()
     assert "prefill returns differ (3 and 3 episodes)" in capsys.readouterr().out
 
+    empty = tmp_path / "empty.metrics.jsonl"
+    empty.write_text("\n")
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(a), str(empty), "--compare"])
+    with pytest.raises(SystemExit, match="empty.metrics.jsonl: no metrics rows to compare"):
+        plot.main()  # not "all 0 equal"
+    monkeypatch.setattr(sys, "argv", ["plot_learning_curve.py", str(a), str(b), "--compare"])
     a.write_text(a.read_text() + '{"step": 1, "upd\n')  # a torn line
     with pytest.raises(SystemExit, match=r"rerun.metrics.jsonl:14: expected one JSON object per line"):
         plot.main()
