@@ -815,10 +815,10 @@ def test_twohot_log_prob_is_the_cross_entropy_of_the_encoding_and_peaks_at_it():
     torch.testing.assert_close(losses.twohot_mean(torch.log(target + 1e-9), TWOHOT_BINS), reward, rtol=0, atol=1e-6)
 
 
-def _fit_reward_head(dist: str, steps: int) -> tuple[float, float]:
+def _fit_reward_head(dist: str, steps: int, high_weight: float = 1.0) -> tuple[float, float]:
     """A reward MLP fitted by Adam to 4,096 feature vectors whose rewards sit at 0.77 +- 0.01 except a rare 1% at 1.0
     (marked by one feature), as eq. (11)'s step at the 7 mm radius is rare in a replay; the mean prediction on the
-    rare and on the common frames."""
+    rare and on the common frames. ``high_weight`` weights the rare frames' log-likelihood (reward_frame_weights)."""
     g = torch.Generator().manual_seed(0)
     x = torch.randn(4096, 16, generator=g)
     rare = x[:, 1] > 2.33
@@ -836,6 +836,7 @@ def _fit_reward_head(dist: str, steps: int) -> tuple[float, float]:
             logp = losses.reward_log_prob_twohot(out, reward[idx], TWOHOT_BINS)
         else:
             logp = losses.reward_log_prob(out.squeeze(-1), reward[idx])
+        logp = logp * losses.reward_frame_weights(reward[idx], 0.9, high_weight)
         opt.zero_grad()
         (-logp.mean()).backward()
         opt.step()
@@ -853,6 +854,55 @@ def test_twohot_reward_head_learns_a_rare_step_the_gaussian_head_blurs():
     rare_twohot, common_twohot = _fit_reward_head("twohot", 1500)
     assert abs(common_mse - 0.77) < 0.01 and abs(common_twohot - 0.77) < 0.01
     assert rare_twohot > 0.95 > 0.9 > rare_mse, (rare_twohot, rare_mse)
+
+
+def test_reward_frame_weights_weight_the_frames_from_the_threshold_alone():
+    reward = torch.tensor([[0.77, 1.0, -0.1], [0.9, 0.8999, 1.2]])
+    torch.testing.assert_close(losses.reward_frame_weights(reward, 0.9, 10.0),
+                               torch.tensor([[1.0, 10.0, 1.0], [10.0, 1.0, 10.0]]))
+    torch.testing.assert_close(losses.reward_frame_weights(reward, 0.9, 1.0), torch.ones_like(reward))
+
+
+def test_a_heavier_loss_on_the_rare_frames_lifts_the_gaussian_head_toward_them():
+    """world_model.reward_high_weight: on the data and steps where the Gaussian head blurs the rare step (the test
+    above), weighting the rare frames' log-likelihood 10x moves the head's mean there toward their reward 1, with the
+    common frames still right."""
+    rare_plain, _ = _fit_reward_head("mse", 1500)
+    rare_weighted, common_weighted = _fit_reward_head("mse", 1500, high_weight=10.0)
+    assert abs(common_weighted - 0.77) < 0.01
+    assert rare_weighted > rare_plain + 0.05, (rare_weighted, rare_plain)
+
+
+@pytest.mark.parametrize("reward_dist", ["mse", "twohot"])
+def test_reward_high_weight_adds_the_high_frames_log_likelihood_to_the_world_model_loss(reward_dist):
+    """The world-model loss with reward_high_weight=w is the default loss less (w - 1) times the batch mean of the high
+    frames' reward log-likelihood (the other terms untouched), for either head; the logged reward NLL stays unweighted;
+    a negative weight or a non-finite threshold is refused by name."""
+    cfg = config_mod.apply_overrides(get_preset("smoke"), [f"world_model.reward_dist={reward_dist}"])
+    torch.manual_seed(0)
+    wm = make_agent("daydreaming", cfg, action_dim=3).world_model
+    batch = seq_batch()  # rewards 0 ... 1 over T; only the last frame reaches 0.9
+    views = wm.views(batch["image"])
+    torch.manual_seed(1)  # the same posterior samples in both calls
+    loss_plain, post, metrics_plain = wm.loss_from_views(batch, *views)
+    wm.cfg = dataclasses.replace(wm.cfg, reward_high_weight=10.0)
+    torch.manual_seed(1)
+    loss_weighted, _, metrics_weighted = wm.loss_from_views(batch, *views)
+    out = wm.reward_head(post.features())
+    if reward_dist == "twohot":
+        logp = losses.reward_log_prob_twohot(out, batch["reward"], wm.reward_bin_values)
+    else:
+        logp = losses.reward_log_prob(out.squeeze(-1), batch["reward"])
+    high = (batch["reward"] >= 0.9).float()
+    assert 0 < float(high.sum()) < high.numel()
+    expected = loss_plain - 9.0 * (logp * high).mean()
+    torch.testing.assert_close(loss_weighted, expected, rtol=1e-5, atol=1e-5)
+    assert abs(float((loss_weighted - loss_plain).detach())) > 1e-3
+    assert float(metrics_weighted["wm/reward_nll"]) == float(metrics_plain["wm/reward_nll"])
+    for bad, message in (("world_model.reward_high_weight=-1", "reward_high_weight must be >= 0"),
+                         ("world_model.reward_high_threshold=nan", "reward_high_threshold must be finite")):
+        with pytest.raises(ValueError, match=message):
+            config_mod.apply_overrides(cfg, [bad])
 
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])

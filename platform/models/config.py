@@ -112,6 +112,13 @@ class WorldModelConfig:
     its mean the imagined reward; the output layer starts at zero. Under the Gaussian a frame inside eq. (11)'s 7 mm
     radius (reward 1 where its neighbours score ~0.77) costs 0.5 * 0.23^2 = 0.026 nats when missed, so a replay's
     few such frames hardly move the head; as a class of its own the same miss costs nats."""
+    reward_high_weight: float = 1.0
+    """Weight of J^R on the frames whose reward is at least ``reward_high_threshold`` (1, the default, is eq. (6) as
+    written; losses.reward_frame_weights). Not in the paper: a heavier loss on the rare goal frames, for a head that
+    stays flat inside the radius while the replay holds only a few of them. Applies to either ``reward_dist``."""
+    reward_high_threshold: float = 0.9
+    """The reward from which a frame counts as high for ``reward_high_weight``: eq. (11) gives 1 inside the 7 mm radius
+    and at most 0.8 outside."""
     reward_bins: int = 57
     """Number of two-hot bins ('twohot' only): 57 on [-0.2, 1.2] puts one every 0.025, eq. (11)'s -0.1 and 1 on bins."""
     reward_bins_low: float = -0.2
@@ -138,7 +145,9 @@ class WorldModelConfig:
         _positive(self, "deter_dim", "hidden_dim", "stoch_groups", "stoch_classes", "cnn_depth", "mlp_units",
                   "contrast_dim", "lr", "adam_eps", "grad_clip_norm")
         _non_negative(self, "mlp_layers", "crop_pad_px", "kl_scale", "kl_free_nats", "image_loss_scale",
-                      "reward_loss_scale")
+                      "reward_loss_scale", "reward_high_weight")
+        if not math.isfinite(self.reward_high_threshold):
+            raise ValueError(f"WorldModelConfig.reward_high_threshold must be finite, got {self.reward_high_threshold=}")
         _unit_interval(self, "unimix", "momentum_tau", "kl_balance")
         if self.stoch_classes < 2:
             raise ValueError(f"WorldModelConfig.stoch_classes must be >= 2, got {self.stoch_classes=}")

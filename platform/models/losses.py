@@ -130,6 +130,17 @@ def reward_log_prob_twohot(logits: torch.Tensor, reward: torch.Tensor, bins: tor
     return (target * logits.float().log_softmax(-1)).sum(-1)
 
 
+def reward_frame_weights(reward: torch.Tensor, high_threshold: float, high_weight: float) -> torch.Tensor:
+    """Per-frame weights of J^R in eq. (6): ``high_weight`` where r_t >= ``high_threshold``, 1 elsewhere.
+
+    Not in the paper (whose eq. (6) weights every frame 1): the opt-in ``world_model.reward_high_weight``. Eq. (11)
+    gives 1 inside the 7 mm radius and at most 0.8 outside, so a threshold of 0.9 picks the goal frames, rare in a
+    replay, whose miss the Gaussian head otherwise prices at 0.026 nats. reward (B, T). Returns (B, T).
+    """
+    ones = torch.ones_like(reward)
+    return torch.where(reward >= high_threshold, ones * high_weight, ones)
+
+
 def elbo_loss(kl_term: torch.Tensor, representation_loss: torch.Tensor, reward_logp: torch.Tensor,
               kl_scale: float, continue_logp: torch.Tensor | None = None, reward_scale: float = 1.0) -> torch.Tensor:
     """Eq. (6): -J^ELBO = sum_i (beta * KL_i - J^CO_i - J^R_i), averaged over the (B, T) steps.

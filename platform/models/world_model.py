@@ -184,7 +184,11 @@ class WorldModel(nn.Module):
             image_nll = -losses.gaussian_log_prob(recon, target).sum((1, 2, 3)).mean()
             rep_loss = self.cfg.image_loss_scale * image_nll
             metrics["wm/image_nll"] = image_nll.detach()
-        loss = losses.elbo_loss(kl_term, rep_loss, reward_logp, self.cfg.kl_scale, cont_logp,
+        reward_logp_loss = reward_logp
+        if self.cfg.reward_high_weight != 1.0:
+            reward_logp_loss = reward_logp * losses.reward_frame_weights(
+                batch["reward"], self.cfg.reward_high_threshold, self.cfg.reward_high_weight)
+        loss = losses.elbo_loss(kl_term, rep_loss, reward_logp_loss, self.cfg.kl_scale, cont_logp,
                                 self.cfg.reward_loss_scale)
         metrics["wm/kl"] = kl_value
         metrics["wm/reward_nll"] = -reward_logp.mean().detach()
